@@ -1,0 +1,129 @@
+"""Source spans and diagnostics shared by every stage of cvnlc.
+
+A diagnostic always points at source (``file:line:col``) and carries a stable code:
+E0xx syntax, E1xx names/imports, E2xx dimensions/couplings/domains, E3xx strategy and
+Lyapunov specs, E4xx tools. Stages collect diagnostics and raise :class:`ModelError` once,
+so a user sees every error of a stage together.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass(frozen=True, order=True)
+class Span:
+    path: str
+    line: int
+    col: int
+    end_line: int
+    end_col: int
+
+    def to_json(self) -> dict:
+        return {"path": self.path, "line": self.line, "col": self.col,
+                "end_line": self.end_line, "end_col": self.end_col}
+
+    @staticmethod
+    def from_json(d: dict | None) -> "Span | None":
+        if d is None:
+            return None
+        return Span(d["path"], d["line"], d["col"], d["end_line"], d["end_col"])
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}:{self.col}"
+
+
+UNKNOWN_SPAN = Span("<unknown>", 0, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    code: str
+    message: str
+    span: Span | None = None
+    severity: str = "error"  # "error" | "warning" | "note"
+    notes: tuple[str, ...] = ()
+    hint: str | None = None
+
+    def to_json(self) -> dict:
+        s = self.span
+        return {"code": self.code, "severity": self.severity, "message": self.message,
+                "path": s.path if s else None, "line": s.line if s else None,
+                "col": s.col if s else None, "notes": list(self.notes), "hint": self.hint}
+
+    def render(self, source_text: str | None = None) -> str:
+        """``model.net:12:5: error[E203]: ...`` then the source line and a caret underline."""
+        where = f"{self.span}: " if self.span else ""
+        out = [f"{where}{self.severity}[{self.code}]: {self.message}"]
+        if self.span and self.span.line > 0:
+            text = source_text if source_text is not None else _read_source(self.span.path)
+            if text is not None:
+                lines = text.splitlines()
+                if 1 <= self.span.line <= len(lines):
+                    src = lines[self.span.line - 1]
+                    end = self.span.end_col if self.span.end_line == self.span.line else len(src) + 1
+                    width = max(1, end - self.span.col)
+                    out.append(f"  {self.span.line:>4} | {src}")
+                    out.append("       | " + " " * (self.span.col - 1) + "^" * width)
+        out.extend(f"  = note: {n}" for n in self.notes)
+        if self.hint:
+            out.append(f"  = help: {self.hint}")
+        return "\n".join(out)
+
+
+def _read_source(path: str) -> str | None:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+
+
+def sort_key(d: Diagnostic):
+    s = d.span or UNKNOWN_SPAN
+    return (s.path, s.line, s.col, d.code)
+
+
+class ModelError(Exception):
+    """Raised by a stage that found errors in the user's model (exit code 3)."""
+
+    exit_code = 3
+
+    def __init__(self, diagnostics: list[Diagnostic]):
+        self.diagnostics = sorted(diagnostics, key=sort_key)
+        super().__init__("\n".join(d.message for d in self.diagnostics))
+
+
+class ToolMissing(Exception):
+    """An external tool (dReal, z3, cvc5) is needed but absent (exit code 4)."""
+
+    exit_code = 4
+
+    def __init__(self, diagnostic: Diagnostic):
+        self.diagnostics = [diagnostic]
+        super().__init__(diagnostic.message)
+
+
+@dataclass
+class DiagnosticBag:
+    """Collects the diagnostics of one stage; ``raise_if_errors`` ends the stage."""
+
+    items: list[Diagnostic] = field(default_factory=list)
+
+    def error(self, code: str, message: str, span: Span | None, *, notes=(), hint=None) -> None:
+        self.items.append(Diagnostic(code, message, span, "error", tuple(notes), hint))
+
+    def warning(self, code: str, message: str, span: Span | None, *, notes=(), hint=None) -> None:
+        self.items.append(Diagnostic(code, message, span, "warning", tuple(notes), hint))
+
+    @property
+    def has_errors(self) -> bool:
+        return any(d.severity == "error" for d in self.items)
+
+    def raise_if_errors(self) -> None:
+        if self.has_errors:
+            raise ModelError(self.items)
+
+
+def diagnostics_json(diags: list[Diagnostic]) -> str:
+    return json.dumps([d.to_json() for d in diags], indent=2)
