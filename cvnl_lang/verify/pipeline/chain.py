@@ -1,0 +1,181 @@
+"""Steps 1–3 of the paper: network local stability and the reach chains.
+
+Reach chain (Proposition 2, applied repeatedly, Jacobi style). Given outer levels v^m:
+  for every subsystem i, with every source x_j relaxed to a box B_j ⊇ V_j(v_j^m) (certified),
+  c_i^{m+1} = sup{ V_i(x_i) : V_i <= v_i^m, ∇V_i·(f_i + Σ_j G_ij) >= ε for some x_j in B_j }
+  (reach_direct), certified from above; then V(v^m) reaches V(c^{m+1}) ⊂ V(v^m) in finite time.
+All gains of iteration m use the sets of iterate m only (the paper's code updated levels in place,
+Gauss–Seidel, which Proposition 2 does not justify). The chain stops once V(c) lies inside the
+target set (Step 1's local set for quadratics; for neural candidates, the levels whose sets lie
+inside Step 2's certified set). Gains g_ij (ineq4) are also computed and recorded: reach via
+gains (ineq5) is implied by reach_direct, which is never looser.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import sympy as sp
+
+from cvnl_lang.compiler.obligation import Constraint
+from cvnl_lang.verify.pipeline.isolated import above, below, to_fraction
+from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p
+from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, relax_sources
+
+
+def sqrt_upper(x: Fraction) -> Fraction:
+    """A rational r >= sqrt(x), close to it."""
+    if x <= 0:
+        return Fraction(0)
+    r = Fraction(float(x) ** 0.5).limit_denominator(10 ** 12)
+    while r * r < x:
+        r = r * (1 + Fraction(1, 10 ** 9)) + Fraction(1, 10 ** 15)
+    return r
+
+
+def frac_level(x) -> Fraction:
+    return x if isinstance(x, Fraction) else Fraction(x)
+
+
+# ------------------------------------------------------------------ step 1
+@dataclass
+class LocalResult:
+    ok: bool
+    c: dict[str, Fraction]
+    p: dict[str, Fraction] | None
+    r_self: dict[str, Fraction] = field(default_factory=dict)
+    r_pair: dict[tuple[str, str], Fraction] = field(default_factory=dict)
+    lam: list[list[Fraction]] | None = None
+    scale: Fraction | None = None
+
+
+def network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
+    ir, der = ctx.ir, ctx.der
+    names = [s.name for s in ir.subsystems]
+    r_self, r_pair = {}, {}
+    for n in names:
+        d = der.subsystems[n]
+        syms = d.symbols
+        Vq = ctx.candidates["quadratic"][n].V
+        frob2 = sp.Add(*[e ** 2 for e in d.P * d.Dg])
+        e = ctx.ledger.sup(query(f"local.{n}", "local", syms, box_of(ir, n, syms), [Constraint(Vq, None, c[n])],
+                                 frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}), ctx.gain_tol)
+        if e.answer == "UNKNOWN":
+            return LocalResult(False, c, None)
+        r_self[n] = sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+    for (t, s), cd in der.couplings.items():
+        dt, ds = der.subsystems[t], der.subsystems[s]
+        syms = list(dt.symbols) + list(ds.symbols)
+        box = {**box_of(ir, t, dt.symbols), **box_of(ir, s, ds.symbols)}
+        frob2 = sp.Add(*[e ** 2 for e in dt.P * cd.DG])
+        region = [Constraint(ctx.candidates["quadratic"][t].V, None, c[t]),
+                  Constraint(ctx.candidates["quadratic"][s].V, None, c[s])]
+        e = ctx.ledger.sup(query(f"local_gain.{t}.{s}", "local_gain", syms, box, region, frob2, {},
+                                 ctx.coupling_origin(t, s), {"target": t, "source": s, "levels": [c[t], c[s]]}),
+                           ctx.gain_tol)
+        if e.answer == "UNKNOWN":
+            return LocalResult(False, c, None)
+        r_pair[(t, s)] = sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+    bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n))
+              for n in names}
+    lam = build_lambda(names, bounds, r_self, r_pair)
+    p = find_p(lam, [c[n] for n in names])
+    return LocalResult(p is not None, c, dict(zip(names, p)) if p else None, r_self, r_pair, lam)
+
+
+# ------------------------------------------------------------------ steps 2 and 3
+@dataclass
+class ChainResult:
+    ok: bool
+    kind: str
+    start: dict[str, Fraction]
+    levels: list[dict[str, Fraction]]          # v^0, c^1, c^2, ...
+    gains: list[dict[tuple[str, str], Fraction]]
+    failed_at: str | None = None
+    reason: str = ""
+
+
+def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
+    """A certified box enclosing {x in box_j : V_j(x) <= level}."""
+    d = ctx.der.subsystems[name]
+    syms = d.symbols
+    full = box_of(ctx.ir, name, syms)
+    cand = ctx.candidates[kind][name]
+    out = {}
+    for k, s in enumerate(syms):
+        bounds = []
+        for sign in (1, -1):
+            e = ctx.ledger.sup(query(f"srcbox.{kind}.{name}.{s.name.split('.')[-1]}{'+' if sign > 0 else '-'}",
+                                     "box", syms, full, [Constraint(cand.V, None, level)], sign * s, cand.functions,
+                                     ctx.origin(name), {"subsystem": name, "level": level}), ctx.box_tol)
+            if e.answer == "EMPTY":
+                bounds.append(Fraction(0))
+            elif e.answer != "BOUNDED":
+                bounds.append(full[s][1] if sign > 0 else -full[s][0])
+            else:
+                bounds.append(Fraction(e.bound))
+        hi, neg_lo = bounds
+        out[s] = (max(full[s][0], -neg_lo), min(full[s][1], hi))
+    return out
+
+
+def coupling_terms(ctx, kind: str, target: str):
+    """[(source, ∇V_i · G_ij)] for every source of ``target``."""
+    cand = ctx.candidates[kind][target]
+    out = []
+    for (t, s), cd in ctx.der.couplings.items():
+        if t == target:
+            out.append((s, sp.Add(*[g * Gk for g, Gk in zip(cand.grad, list(cd.G))])))
+    return out
+
+
+def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction], max_iter: int = 40,
+          stall: float = 1e-4) -> ChainResult:
+    names = [s.name for s in ctx.ir.subsystems]
+    v = dict(start)
+    levels, gains_seq = [dict(v)], []
+    for _ in range(max_iter):
+        if all(v[n] <= target[n] for n in names):
+            return ChainResult(True, kind, start, levels, gains_seq)
+        boxes = {n: source_box(ctx, kind, n, v[n]) for n in names}
+        c, gains = {}, {}
+        for n in names:
+            cand = ctx.candidates[kind][n]
+            d = ctx.der.subsystems[n]
+            syms = d.symbols
+            box = box_of(ctx.ir, n, syms)
+            total = lie_derivative(cand, d.f)
+            extra_vars, extra_box = [], {}
+            for s, term in coupling_terms(ctx, kind, n):
+                relaxed, left = relax_sources(term, boxes[s])
+                extra_vars += left
+                extra_box.update({x: boxes[s][x] for x in left})
+                total = total + relaxed
+                if not left:  # gain g_ij (ineq4), recorded for the certificate
+                    g = ctx.ledger.sup(query(f"gain.{n}.{s}", "gain", syms, box, [Constraint(cand.V, None, v[n])],
+                                             relaxed, cand.functions, ctx.coupling_origin(n, s),
+                                             {"target": n, "source": s, "levels": [v[n], v[s]]}), ctx.gain_tol)
+                    if g.answer == "BOUNDED":
+                        gains[(n, s)] = Fraction(g.bound)
+            variables = list(syms) + extra_vars
+            region = [Constraint(cand.V, None, v[n]), Constraint(total, -ctx.eps, None)]
+            e = ctx.ledger.sup(query(f"reach_direct.{n}", "reach_direct", variables, {**box, **extra_box}, region,
+                                     cand.V, cand.functions, ctx.origin(n),
+                                     {"subsystem": n, "outer": v[n], "kind": kind}), ctx.level_tol)
+            if e.answer == "EMPTY":
+                c[n] = min(target[n], v[n])
+            elif e.answer == "BOUNDED":
+                c[n] = above(Fraction(e.bound))
+            else:
+                return ChainResult(False, kind, start, levels, gains_seq, n, "reach query unknown")
+            if c[n] > v[n]:
+                return ChainResult(False, kind, start, levels, gains_seq, n,
+                                   f"{n} does not contract: inner level {float(c[n]):.5g} > outer {float(v[n]):.5g}")
+        gains_seq.append(gains)
+        progress = max(float((v[n] - c[n]) / v[n]) for n in names)
+        levels.append(dict(c))
+        v = c
+        if progress < stall and not all(v[n] <= target[n] for n in names):
+            return ChainResult(False, kind, start, levels, gains_seq, None, "the chain stalled")
+    ok = all(v[n] <= target[n] for n in names)
+    return ChainResult(ok, kind, start, levels, gains_seq, None, "" if ok else "iteration cap reached")

@@ -1,0 +1,128 @@
+"""The ledger: every query and obligation the pipeline decides, memoised by content.
+
+A level is only as good as the certified answer behind it, so the ledger keeps, per decided
+item, its id, kind, source location, solver, answer, bound, time and leaf count — the
+certificate is written from it. Memoisation is keyed by (id, a digest of the obligation's
+levels/bounds), so a level search that revisits a level reuses the earlier answer.
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Any
+
+from cvnl_lang.compiler.obligation import Obligation
+
+
+def _frac_text(x) -> str | None:
+    if x is None:
+        return None
+    return str(Fraction(x))
+
+
+def obligation_key(ob: Obligation) -> str:
+    h = hashlib.sha256()
+    h.update(ob.id.encode())
+    h.update(repr(sorted((str(k), str(v)) for k, v in ob.box.items())).encode())
+    for c in ob.region:
+        h.update(f"{c.expr}|{c.lo}|{c.hi}".encode())
+    h.update(str(ob.goal).encode())
+    h.update(str(ob.bound).encode())
+    for name, fn in sorted(ob.functions.items()):
+        h.update(name.encode())
+        for W, b in fn.layers:
+            h.update(W.tobytes())
+            h.update(b.tobytes())
+    return h.hexdigest()[:24]
+
+
+@dataclass
+class Entry:
+    id: str
+    kind: str
+    query: bool
+    answer: str            # PROVED / REFUTED / UNKNOWN / BOUNDED (a query with a certified upper bound) / EMPTY
+    bound: str | None      # the certified bound (plain: the bound proved; query: the certified upper bound)
+    lower: str | None      # query: a certified lower bound (from a feasible point), if any
+    time_s: float
+    leaves: int
+    origin: dict | None
+    solver: str = "builtin"
+    meta: dict = field(default_factory=dict)
+    certificate: Any = None
+    obligation: Obligation | None = None
+
+    def to_json(self, with_leaves: bool = True) -> dict:
+        d = {"id": self.id, "kind": self.kind, "query": self.query, "answer": self.answer, "bound": self.bound,
+             "lower": self.lower, "time_s": round(self.time_s, 4), "leaves": self.leaves, "origin": self.origin,
+             "solver": self.solver, "meta": _jsonable(self.meta)}
+        if with_leaves and self.certificate is not None:
+            d["certificate"] = self.certificate
+        return d
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Fraction):
+        return str(x)
+    if isinstance(x, (str, int, float, bool)) or x is None:
+        return x
+    return str(x)
+
+
+class Ledger:
+    """Decides queries/obligations through a verifier and remembers every answer."""
+
+    def __init__(self, verifier, tol: float = 1e-4):
+        self.verifier = verifier
+        self.tol = tol
+        self.entries: list[Entry] = []
+        self._memo: dict[str, Entry] = {}
+        self.hits = 0
+
+    def _origin(self, ob: Obligation):
+        return ob.origin.to_json() if ob.origin is not None else None
+
+    def sup(self, ob: Obligation, tol: float | None = None) -> Entry:
+        """Certified upper bound of sup goal over the region (answer BOUNDED or EMPTY)."""
+        key = obligation_key(ob)
+        if key in self._memo:
+            self.hits += 1
+            return self._memo[key]
+        t0 = time.perf_counter()
+        res = self.verifier.sup(ob, tol if tol is not None else self.tol)
+        dt = time.perf_counter() - t0
+        if getattr(res, "empty", False):
+            answer, upper = "EMPTY", None
+        elif res.upper is None or res.upper != res.upper or res.upper == float("inf"):
+            answer, upper = "UNKNOWN", None
+        else:
+            answer, upper = "BOUNDED", _frac_text(res.upper)
+        lower = res.lower if res.lower not in (None, float("-inf")) else None
+        e = Entry(ob.id, ob.kind, True, answer, upper, _frac_text(lower), dt, int(getattr(res, "leaves", 0) or 0),
+                  self._origin(ob), meta=dict(ob.meta), certificate=getattr(res, "certificate", None), obligation=ob)
+        self._memo[key] = e
+        self.entries.append(e)
+        return e
+
+    def prove(self, ob: Obligation) -> Entry:
+        key = obligation_key(ob)
+        if key in self._memo:
+            self.hits += 1
+            return self._memo[key]
+        t0 = time.perf_counter()
+        res = self.verifier.prove(ob)
+        dt = time.perf_counter() - t0
+        e = Entry(ob.id, ob.kind, False, res.status, _frac_text(ob.bound), None, dt,
+                  int(getattr(res, "leaves", 0) or 0), self._origin(ob),
+                  meta={**ob.meta, **({"counterexample": res.counterexample} if res.counterexample else {}),
+                        **({"reason": res.reason} if getattr(res, "reason", None) else {})},
+                  certificate=getattr(res, "certificate", None), obligation=ob)
+        self._memo[key] = e
+        self.entries.append(e)
+        return e

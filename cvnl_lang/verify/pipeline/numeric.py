@@ -1,0 +1,127 @@
+"""A fast *estimating* stand-in for the verifier, used only to steer level searches.
+
+It answers ``sup`` by evaluating the goal on a dense grid of the region. Its answers are never
+certified and never enter a certificate: the pipeline searches levels with it, then re-runs the
+chosen chain through the sound built-in verifier, which alone decides what is certified.
+
+Neural functions are evaluated with numpy (forward pass plus the exact chain-rule gradient);
+the rest of an expression goes through ``sympy.lambdify`` of our own sympy objects (never user
+text): each ``V_S(x)`` and ``Derivative(V_S(x), x_k)`` is first replaced by a plain symbol.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from cvnl_lang.compiler.obligation import Obligation
+
+GRID_POINTS = 160_000
+
+
+@dataclass
+class NumericSup:
+    upper: float | None
+    lower: float | None
+    empty: bool = False
+    leaves: int = 0
+    certificate: None = None
+    meta: dict = field(default_factory=dict)
+
+
+def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh"):
+    """V(X) and ∇V(X) for a tanh MLP with a linear 1-output final layer; X: (N, n)."""
+    h = X
+    jac = np.broadcast_to(np.eye(X.shape[1]), (X.shape[0], X.shape[1], X.shape[1]))  # dh/dx
+    for W, b in layers[:-1]:
+        z = h @ W.T + b
+        a = np.tanh(z)
+        d = 1.0 - a * a
+        jac = d[:, :, None] * np.einsum("ij,njk->nik", W, jac)
+        h = a
+    Wf, bf = layers[-1]
+    v = (h @ Wf.T + bf)[:, 0]
+    g = np.einsum("j,njk->nk", Wf[0], jac)
+    return v, g
+
+
+class _Compiled:
+    def __init__(self, ob: Obligation):
+        self.ob = ob
+        subs: dict = {}
+        self.neural_syms: list[tuple[str, int | None, sp.Symbol]] = []
+        exprs = [ob.goal] + [c.expr for c in ob.region]
+        for name, fn in ob.functions.items():
+            app = fn.applied()
+            vs = sp.Symbol(f"__{name}_value")
+            subs[app] = vs
+            self.neural_syms.append((name, None, vs))
+            for k, x in enumerate(fn.inputs):
+                ds = sp.Symbol(f"__{name}_d{k}")
+                subs[sp.Derivative(app, x)] = ds
+                self.neural_syms.append((name, k, ds))
+        # Derivatives must be replaced before the function applications they contain.
+        ordered = sorted(subs.items(), key=lambda kv: 0 if isinstance(kv[0], sp.Derivative) else 1)
+        plain = []
+        for e in exprs:
+            for old, new in ordered:
+                e = e.xreplace({old: new})
+            plain.append(e)
+        self.args = list(ob.variables) + [s for _, _, s in self.neural_syms]
+        self.funcs = [sp.lambdify(self.args, e, modules="numpy") for e in plain]
+
+    def evaluate(self, X: np.ndarray) -> list[np.ndarray]:
+        cols = [X[:, k] for k in range(X.shape[1])]
+        cache = {}
+        var_index = {v: k for k, v in enumerate(self.ob.variables)}
+        for name, k, _s in self.neural_syms:
+            if name not in cache:
+                fn = self.ob.functions[name]
+                Xi = X[:, [var_index[x] for x in fn.inputs]]
+                cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation)
+            v, g = cache[name]
+            cols.append(v if k is None else g[:, k])
+        out = []
+        for f in self.funcs:
+            r = np.asarray(f(*cols), dtype=float)
+            out.append(np.broadcast_to(r, (X.shape[0],)))
+        return out
+
+
+class NumericVerifier:
+    """Grid estimates of sups; ``prove`` is deliberately absent (it cannot prove anything)."""
+
+    name = "numeric-estimate"
+
+    def __init__(self, points: int = GRID_POINTS):
+        self.points = points
+        self._compiled: dict[int, _Compiled] = {}
+
+    def _grid(self, ob: Obligation) -> np.ndarray:
+        n = len(ob.variables)
+        widths = [float(ob.box[v][1] - ob.box[v][0]) for v in ob.variables]
+        free = [k for k, w in enumerate(widths) if w > 0]
+        per = max(2, int(round(self.points ** (1.0 / max(1, len(free))))))
+        axes = []
+        for k, v in enumerate(ob.variables):
+            lo, hi = float(ob.box[v][0]), float(ob.box[v][1])
+            axes.append(np.linspace(lo, hi, per) if k in free else np.array([lo]))
+        mesh = np.meshgrid(*axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1).reshape(-1, n)
+
+    def sup(self, ob: Obligation, tol: float = 0.0) -> NumericSup:
+        comp = _Compiled(ob)
+        X = self._grid(ob)
+        vals = comp.evaluate(X)
+        goal, cons = vals[0], vals[1:]
+        mask = np.ones(X.shape[0], dtype=bool)
+        for c, arr in zip(ob.region, cons):
+            if c.lo is not None:
+                mask &= arr >= float(c.lo)
+            if c.hi is not None:
+                mask &= arr <= float(c.hi)
+        if not mask.any():
+            return NumericSup(None, None, empty=True)
+        m = float(np.max(goal[mask]))
+        return NumericSup(m, m)

@@ -1,0 +1,109 @@
+"""Run the strategy of a model end to end and collect everything a certificate needs."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from cvnl_lang.verify.pipeline import engine
+from cvnl_lang.verify.pipeline.ledger import Ledger
+
+
+@dataclass
+class Outcome:
+    result: str                         # "certified" | "unknown" | "refuted"
+    region: dict[str, dict]             # subsystem -> {"candidate", "level"}
+    isolated: dict                      # kind -> subsystem -> IsolatedLevels
+    steps: list                         # StepRecord list
+    ledger: Ledger
+    wall_s: float
+    timings: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
+    kinds = ["quadratic"]
+    for s in steps:
+        if s.startswith("reach(") and s.endswith(")"):
+            k = s[6:-1]
+            k = "polynomial" if k == "sos" else k
+            if k not in kinds:
+                kinds.append(k)
+    return kinds
+
+
+def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", tol: float = 1e-4) -> Outcome:
+    t_all = time.perf_counter()
+    st = ir.strategy
+    eps = Fraction(st.margin)
+    ledger = Ledger(verifier, tol=tol)
+    ctx = engine.Context(ir, der, candidates, ledger, eps=eps, margin=eps)
+    kinds = [k for k in candidate_kinds(st.steps) if k in candidates]
+    timings, notes, steps = {}, [], []
+
+    t = time.perf_counter()
+    iso = engine.step0(ctx, kinds)
+    timings["isolated"] = time.perf_counter() - t
+    names = [s.name for s in ir.subsystems]
+    bad = [n for n in names if not iso["quadratic"][n].ok]
+    if bad:
+        notes.append("no isolated quadratic certificate for " + ", ".join(bad))
+        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+
+    region = {n: {"candidate": "quadratic", "level": None} for n in names}
+    local = engine.step1(ctx, iso["quadratic"])
+    steps.append(local)
+    timings["local"] = local.wall_s
+    if not local.ok:
+        notes.append("network local stability could not be certified")
+        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+    for n in names:
+        region[n] = {"candidate": "quadratic", "level": local.levels[n], "step": "local"}
+
+    q_outer = {n: iso["quadratic"][n].outer for n in names}
+    uni, best = engine.reach_step(ctx, "quadratic", q_outer, local.levels, search, "reach(quadratic)")
+    steps += [s for s in (uni, best) if s is not None]
+    timings["reach(quadratic)"] = uni.wall_s + (best.wall_s if best else 0.0)
+    q_final = _better(ctx, "quadratic", uni, best)
+    if q_final is None:
+        notes.append("quadratic reach did not certify beyond the local set")
+        step2_levels = None
+    else:
+        step2_levels = q_final.levels
+        for n in names:
+            region[n] = {"candidate": "quadratic", "level": step2_levels[n], "step": "reach(quadratic)"}
+
+    for kind in kinds[1:]:
+        if step2_levels is None:
+            break
+        iso_k = iso[kind]
+        if not all(iso_k[n].ok for n in names):
+            notes.append(f"no isolated {kind} certificate for " + ", ".join(n for n in names if not iso_k[n].ok))
+            continue
+        target = engine.neural_targets(ctx, kind, step2_levels)
+        if target is None:
+            notes.append(f"{kind}: inclusion into the Step-2 set unknown")
+            continue
+        outer = {n: iso_k[n].outer for n in names}
+        t = time.perf_counter()
+        uni_k, best_k = engine.reach_step(ctx, kind, outer, target, search, f"reach({kind})")
+        timings[f"reach({kind})"] = time.perf_counter() - t
+        steps += [s for s in (uni_k, best_k) if s is not None]
+        k_final = _better(ctx, kind, uni_k, best_k)
+        if k_final is not None:
+            for n in names:
+                region[n] = {"candidate": kind, "level": k_final.levels[n], "step": f"reach({kind})"}
+    result = "certified" if all(region[n]["level"] is not None for n in names) else "unknown"
+    return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+
+
+def _better(ctx, kind, uni, best):
+    """The certified step record whose region is larger (grid area), or None."""
+    options = [s for s in (uni, best) if s is not None and s.ok and s.levels]
+    if not options:
+        return None
+    if len(options) == 1:
+        return options[0]
+    from cvnl_lang.verify.pipeline.estimate import ChainEstimator  # noqa: F401 (areas below)
+    from cvnl_lang.report.area import total_area
+    return max(options, key=lambda s: total_area(ctx, kind, s.levels))
