@@ -1,0 +1,256 @@
+"""First-order affine (Taylor / mean-value) forms over boxes, evaluated in torch float64.
+
+A form (c, g, r) on a box with float midpoint m and rounded-up half-widths h encloses a function
+f as: for every x in the box, f(x) in c + sum_k g_k (x_k - m_k) + [-r, r]; |x_k - m_k| <= h_k.
+Operations (all rigorous; ``gamma`` below is a bound of the float rounding of that operation):
+  * add: (c1+c2, g1+g2, r1+r2 + gamma)
+  * mul: c1 c2 + (c1 g2 + c2 g1).u + R, |R| <= |c1| r2 + |c2| r1 + D1 D2 + gamma where D_i bounds
+    |f_i(x) - c_i| on the box (from the tighter of the form itself and the node's enclosure X_i)
+  * unary phi (tanh, sech^2, exp, powi, ...) by the mean-value theorem:
+    phi(a) = phi(c) + phi'(xi)(a - c), xi in hull(X_a, c), phi'(hull) in [d_m - d_r, d_m + d_r]:
+    (phi~(c), d_m g, |d_m| r + d_r D + pad(phi(c)) + gamma)
+  * linear map W (exact float64 weights): (W c + b, W g, |W| r + gamma)
+Each node's final enclosure is X = (interval enclosure) intersected with the form's range, and X
+is what the next nonlinear step linearises over -- products and curvature go to the remainder.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from . import interval as iv
+from .program import Program
+from .rounding import INF, U, dn, lib_dn, lib_up, mid_rad, up, up_sum
+
+GAM = 2.0 * U
+
+
+@dataclass
+class Aff:
+    c: torch.Tensor   # [...]
+    g: torch.Tensor   # [..., n]
+    r: torch.Tensor   # [...], >= 0, rigorous
+
+
+def _mag(c, g, h):
+    return c.abs() + (g.abs() * h).sum(-1)
+
+
+def a_range(a: Aff, h) -> tuple[torch.Tensor, torch.Tensor]:
+    s = up_sum((a.g.abs() * h).sum(-1) + a.r, a.g.shape[-1] + 1)
+    lo, hi = dn(a.c - s), up(a.c + s)
+    bad = ~torch.isfinite(s) | ~torch.isfinite(a.c)
+    return torch.where(bad, -INF, lo), torch.where(bad, INF, hi)
+
+
+def intersect(i, j):
+    lo, hi = torch.maximum(i[0], j[0]), torch.minimum(i[1], j[1])
+    empty = lo > hi           # impossible mathematically; keep the interval enclosure then
+    return torch.where(empty, i[0], lo), torch.where(empty, i[1], hi)
+
+
+def deviation(a: Aff, X) -> torch.Tensor:
+    """Upper bound of |f(x) - c| over the box, from the node enclosure X (valid for any c)."""
+    d = torch.maximum(up(X[1] - a.c), up(a.c - X[0]))
+    return torch.where(torch.isnan(d), INF, d)
+
+
+def _fix(c, g, r):
+    bad = ~torch.isfinite(c) | ~torch.isfinite(r) | ~torch.isfinite(g).all(-1)
+    if bool(bad.any()):
+        c = torch.where(bad, 0.0, c)
+        g = torch.where(bad.unsqueeze(-1), 0.0, g)
+        r = torch.where(bad, INF, r)
+    return Aff(c, g, r)
+
+
+def from_interval(X) -> Aff:
+    m, r = mid_rad(X[0], X[1])
+    return Aff(m, torch.zeros(m.shape + (0,), dtype=m.dtype), r)
+
+
+def a_add(a: Aff, b: Aff, h) -> Aff:
+    c, g = a.c + b.c, a.g + b.g
+    r = up_sum(a.r + b.r + GAM * (_mag(a.c, a.g, h) + _mag(b.c, b.g, h)), 4)
+    return _fix(c, g, r)
+
+
+def a_neg(a: Aff) -> Aff:
+    return Aff(-a.c, -a.g, a.r)
+
+
+def a_mul(a: Aff, b: Aff, Xa, Xb, h) -> Aff:
+    c = a.c * b.c
+    ga, gb = a.c.unsqueeze(-1) * b.g, b.c.unsqueeze(-1) * a.g
+    g = ga + gb
+    Da, Db = deviation(a, Xa), deviation(b, Xb)
+    rnd = 2 * GAM * (c.abs() + ((ga.abs() + gb.abs()) * h).sum(-1))
+    r = up_sum(a.c.abs() * b.r + b.c.abs() * a.r + Da * Db + rnd, 4)
+    return _fix(c, g, r)
+
+
+def a_scale(a: Aff, w: torch.Tensor, h) -> Aff:
+    """Multiply by an exact float tensor w (broadcast over the leading dims)."""
+    c, g = a.c * w, a.g * w.unsqueeze(-1)
+    r = up_sum(a.r * w.abs() + GAM * _mag(c, g, h), 2)
+    return _fix(c, g, r)
+
+
+def a_linear(W: torch.Tensor, b: torch.Tensor | None, a: Aff, h) -> Aff:
+    """z = W x + b for a vector form a (c [B, m], g [B, m, n], r [B, m]); W exact [H, m]."""
+    m = W.shape[1]
+    aW = W.abs()
+    c = a.c @ W.T + (b if b is not None else 0.0)
+    g = torch.einsum("bjn,ij->bin", a.g, W)
+    magc = a.c.abs() @ aW.T + (b.abs() if b is not None else 0.0)
+    magg = torch.einsum("bjn,ij->bin", a.g.abs(), aW)
+    rnd = 2.0 * (m + 2) * U * (magc + (magg * h).sum(-1))
+    r = up_sum(a.r @ aW.T + rnd, m + 2)
+    return _fix(c, g, r)
+
+
+def a_unary(a: Aff, Xa, phi_c_lo, phi_c_hi, dlo, dhi, h) -> Aff:
+    """Mean-value form: phi(c) in [phi_c_lo, phi_c_hi], phi' in [dlo, dhi] over hull(Xa, c)."""
+    c0, pr = mid_rad(phi_c_lo, phi_c_hi)
+    dm, dr = mid_rad(dlo, dhi)
+    g = dm.unsqueeze(-1) * a.g
+    D = deviation(a, Xa)
+    r = up_sum(pr + dm.abs() * a.r + dr * D + GAM * (g.abs() * h).sum(-1), 4)
+    return _fix(c0, g, r)
+
+
+def hull_with_center(a: Aff, Xa):
+    return torch.minimum(Xa[0], a.c), torch.maximum(Xa[1], a.c)
+
+
+def _d_tanh(Hx):
+    return iv.i_sech2_from_tanh(iv.i_tanh(Hx))
+
+
+def _d_sech2(Hx):
+    t = iv.i_tanh(Hx)
+    s = iv.i_sech2_from_tanh(t)
+    p = iv.i_mul(t, s)
+    return dn(-2.0 * p[1]), up(-2.0 * p[0])
+
+
+def a_func(op: str, a: Aff, Xa, h, n: int | None = None) -> Aff:
+    """phi(a) for a named unary op, via the mean-value form."""
+    Hx = hull_with_center(a, Xa)
+    cc = (a.c, a.c)
+    if op == "tanh":
+        vc, d = iv.i_tanh(cc), _d_tanh(Hx)
+    elif op == "sech2":
+        vc, d = iv.i_sech2_from_tanh(iv.i_tanh(cc)), _d_sech2(Hx)
+    elif op == "exp":
+        vc = iv.i_exp(cc)
+        d = iv.i_exp(Hx)
+    elif op == "log":
+        vc, d = iv.i_log(cc), iv.i_inv(Hx)
+        bad = Hx[0] <= 0
+        d = (torch.where(bad, -INF, d[0]), torch.where(bad, INF, d[1]))
+    elif op == "sqrt":
+        vc = iv.i_sqrt(cc)
+        s = iv.i_sqrt(Hx)
+        d = iv.i_inv(iv.i_scale(s, torch.tensor(2.0, dtype=s[0].dtype)))
+        bad = Hx[0] <= 0
+        d = (torch.where(bad, -INF, d[0]), torch.where(bad, INF, d[1]))
+    elif op == "inv":
+        vc = iv.i_inv(cc)
+        d = iv.i_neg(iv.i_inv(iv.i_powi(Hx, 2)))
+    elif op == "sin":
+        vc, d = iv.i_sin(cc), iv.i_cos(Hx)
+    elif op == "cos":
+        vc, d = iv.i_cos(cc), iv.i_neg(iv.i_sin(Hx))
+    elif op == "tan":
+        vc = iv.i_tan(cc)
+        t = iv.i_tan(Hx)
+        d = iv.i_add(iv.i_powi(t, 2), (torch.ones_like(t[0]), torch.ones_like(t[0])))
+    elif op == "powi":
+        vc = iv.i_powi(cc, n)
+        p = iv.i_powi(Hx, n - 1) if n > 2 else Hx
+        d = iv.i_scale(p, torch.tensor(float(n), dtype=Hx[0].dtype))
+    else:
+        raise ValueError(op)
+    return a_unary(a, Xa, vc[0], vc[1], d[0], d[1], h)
+
+
+def a_mlp(layers, x: Aff, st: dict, h) -> dict:
+    """Affine forward/backward pass of a tanh MLP, intersecting with the interval states ``st``."""
+    hidden, (WL, bL) = layers[:-1], layers[-1]
+    hv = h.unsqueeze(1)                              # [B, 1, n] for vector forms
+    out = {"s": [], "Xs": []}
+    a = x
+    for k, (W, b) in enumerate(hidden):
+        z = a_linear(W, b, a, hv)
+        Xz = intersect(st["z"][k], a_range(z, hv))
+        t = a_func("tanh", z, Xz, hv)
+        s = a_func("sech2", z, Xz, hv)
+        out["s"].append(s)
+        out["Xs"].append(intersect(st["s"][k], a_range(s, hv)))
+        a = t
+    V = a_linear(WL, bL, a, hv)
+    L = len(hidden)
+    d = a_scale(out["s"][L - 1], WL[0], hv)
+    for k in range(L - 2, -1, -1):
+        q = a_linear(hidden[k + 1][0].T.contiguous(), None, d, hv)
+        Xq = intersect(st["q"][k], a_range(q, hv))
+        d = a_mul(out["s"][k], q, out["Xs"][k], Xq, hv)
+    grad = a_linear(hidden[0][0].T.contiguous(), None, d, hv)
+    return {"V": V, "grad": grad}
+
+
+def _pick(a: Aff, k: int) -> Aff:
+    return Aff(a.c[:, k], a.g[:, k, :], a.r[:, k])
+
+
+def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int]):
+    """Refined enclosures (lo, hi) of the nodes in ``want`` over the boxes [lo, hi] ([B, n]).
+
+    ``ivals``/``istates`` are the interval pass results for the same boxes."""
+    B, n = lo.shape
+    m, h = mid_rad(lo, hi)
+    forms: list = []
+    X: list = []
+    mstates: dict[int, dict] = {}
+    for i, nd in enumerate(prog.nodes):
+        op, A = nd.op, nd.args
+        if op == "var":
+            g = torch.zeros((B, n), dtype=lo.dtype)
+            g[:, nd.data] = 1.0
+            f = Aff(m[:, nd.data], g, torch.zeros(B, dtype=lo.dtype))
+        elif op == "const":
+            cm, cr = mid_rad(ivals[i][0], ivals[i][1])
+            f = Aff(cm, torch.zeros((B, n), dtype=lo.dtype), cr)
+        elif op == "add":
+            f = a_add(forms[A[0]], forms[A[1]], h)
+        elif op == "neg":
+            f = a_neg(forms[A[0]])
+        elif op == "mul":
+            f = a_mul(forms[A[0]], forms[A[1]], X[A[0]], X[A[1]], h)
+        elif op in ("powi", "inv", "sqrt", "exp", "log", "sin", "cos", "tan", "tanh"):
+            f = a_func(op, forms[A[0]], X[A[0]], h, nd.data)
+        elif op == "abs":
+            Xa = X[A[0]]
+            fa = forms[A[0]]
+            pos, neg = Xa[0] >= 0, Xa[1] <= 0
+            fb = from_interval(ivals[i])
+            fb = Aff(fb.c, torch.zeros((B, n), dtype=lo.dtype), fb.r)
+            sel = lambda p, q, r_: torch.where(pos.unsqueeze(-1) if p.dim() == 2 else pos, p,
+                                               torch.where(neg.unsqueeze(-1) if p.dim() == 2 else neg, q, r_))
+            f = Aff(sel(fa.c, -fa.c, fb.c), sel(fa.g, -fa.g, fb.g), sel(fa.r, fa.r, fb.r))
+        elif op == "mlp":
+            x = Aff(torch.stack([forms[j].c for j in A], 1), torch.stack([forms[j].g for j in A], 1),
+                    torch.stack([forms[j].r for j in A], 1))
+            mstates[i] = a_mlp(weights[i], x, istates[i], h)
+            forms.append(None), X.append(None)
+            continue
+        elif op == "mlp_out":
+            stt = mstates[A[0]]
+            f = _pick(stt["V"], 0) if nd.data == 0 else _pick(stt["grad"], nd.data - 1)
+        else:
+            raise ValueError(op)
+        forms.append(f)
+        X.append(intersect(ivals[i], a_range(f, h)))
+    return [X[k] for k in want]

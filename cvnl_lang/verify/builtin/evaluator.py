@@ -1,0 +1,128 @@
+"""Binds an Obligation to a compiled Program and encloses goal and constraints on box batches."""
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import torch
+
+from cvnl_lang.compiler.obligation import Obligation
+
+from . import affine, interval
+from .program import compile_program, fraction_enclosure
+from .rounding import F64
+
+
+def _layers_tensors(nf) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    out = []
+    for W, b in nf.layers:
+        W = torch.as_tensor(np.asarray(W, dtype=np.float64), dtype=F64)
+        b = torch.as_tensor(np.asarray(b, dtype=np.float64), dtype=F64).reshape(-1)
+        out.append((W.reshape(W.shape[0], -1), b))
+    return out
+
+
+class Evaluator:
+    """Everything a search needs about one obligation, in float64 with exact-enclosure bounds."""
+
+    def __init__(self, ob: Obligation, bound: Fraction | None = None):
+        self.ob = ob
+        self.variables = tuple(ob.variables)
+        outs = [ob.goal] + [c.expr for c in ob.region]
+        self.prog = compile_program(self.variables, outs, ob.functions)
+        self.weights = {i: _layers_tensors(nd.data) for i, nd in enumerate(self.prog.nodes) if nd.op == "mlp"}
+        root = [fraction_enclosure(Fraction(ob.box[v][0]))[0] for v in self.variables], \
+               [fraction_enclosure(Fraction(ob.box[v][1]))[1] for v in self.variables]
+        self.root_lo = torch.tensor(root[0], dtype=F64)
+        self.root_hi = torch.tensor(root[1], dtype=F64)
+        self.scale = torch.where(self.root_hi > self.root_lo, self.root_hi - self.root_lo, torch.ones_like(self.root_lo))
+        # constraint bounds: a box misses [lo, hi] if its enclosure is below lo_dn or above hi_up
+        inf = math.inf
+        self.c_lo_dn = torch.tensor([fraction_enclosure(Fraction(c.lo))[0] if c.lo is not None else -inf
+                                     for c in ob.region], dtype=F64)
+        self.c_lo_up = torch.tensor([fraction_enclosure(Fraction(c.lo))[1] if c.lo is not None else -inf
+                                     for c in ob.region], dtype=F64)
+        self.c_hi_up = torch.tensor([fraction_enclosure(Fraction(c.hi))[1] if c.hi is not None else inf
+                                     for c in ob.region], dtype=F64)
+        self.c_hi_dn = torch.tensor([fraction_enclosure(Fraction(c.hi))[0] if c.hi is not None else inf
+                                     for c in ob.region], dtype=F64)
+        self.set_bound(ob.bound if bound is None else bound)
+
+    def set_bound(self, bound: Fraction | None) -> None:
+        self.bound = None if bound is None else Fraction(bound)
+        if bound is None:
+            self.bound_dn = self.bound_up = None
+        else:
+            self.bound_dn, self.bound_up = fraction_enclosure(Fraction(bound))
+
+    @property
+    def n(self) -> int:
+        return len(self.variables)
+
+    def enclose(self, lo: torch.Tensor, hi: torch.Tensor, refine_all: bool = False):
+        """(goal (lo, hi), [constraint (lo, hi)...], region_miss_code) for boxes [B, n].
+
+        Interval pass for all boxes; the affine pass for those the interval pass did not close
+        (``refine_all``: every box not dropped by the region, as sup needs tight upper bounds)."""
+        vals, states = interval.eval_intervals(self.prog, self.weights, lo, hi)
+        outs = [vals[k] for k in self.prog.outputs]
+        miss = self._miss(outs[1:], lo.shape[0])
+        if refine_all or self.bound_dn is None:
+            todo = miss == 0
+        else:
+            todo = (miss == 0) & ~(outs[0][1] <= self.bound_dn)
+        idx = torch.nonzero(todo).squeeze(1)
+        if idx.numel():
+            sub_vals = [None if v is None else (v[0][idx], v[1][idx]) for v in vals]
+            sub_states = {k: _index_state(st, idx) for k, st in states.items()}
+            refined = affine.eval_affine(self.prog, self.weights, lo[idx], hi[idx], sub_vals, sub_states,
+                                         self.prog.outputs)
+            outs = [(o[0].index_copy(0, idx, r[0]), o[1].index_copy(0, idx, r[1])) for o, r in zip(outs, refined)]
+            miss = self._miss(outs[1:], lo.shape[0])
+        return outs[0], outs[1:], miss
+
+    def _miss(self, cons, batch: int) -> torch.Tensor:
+        """0 if no constraint is proved violated on the box, else 1 + index of the first one."""
+        code = torch.zeros(batch, dtype=torch.long)
+        for k in range(len(cons) - 1, -1, -1):
+            m = (cons[k][1] < self.c_lo_dn[k]) | (cons[k][0] > self.c_hi_up[k])
+            code = torch.where(m, k + 1, code)
+        return code
+
+    def point_values(self, pts: torch.Tensor):
+        """Outward-rounded goal enclosures at points and whether each point provably lies in the region."""
+        vals, _ = interval.eval_intervals(self.prog, self.weights, pts, pts)
+        goal = vals[self.prog.outputs[0]]
+        feas = torch.ones(pts.shape[0], dtype=torch.bool)
+        for k, o in enumerate(self.prog.outputs[1:]):
+            clo, chi = vals[o]
+            feas &= (clo >= self.c_lo_up[k]) & (chi <= self.c_hi_dn[k])
+        feas &= ((pts >= self.root_lo) & (pts <= self.root_hi)).all(1)
+        return goal, feas
+
+    def point_in_box_exactly(self, pt: list[float]) -> bool:
+        return all(Fraction(self.ob.box[v][0]) <= Fraction(x) <= Fraction(self.ob.box[v][1])
+                   for v, x in zip(self.variables, pt))
+
+    def split(self, lo: torch.Tensor, hi: torch.Tensor):
+        """Bisect each box at the midpoint of its longest edge normalised by the root box widths
+        (first index on ties); the re-check replays exactly this rule."""
+        d = torch.argmax((hi - lo) / self.scale, dim=1)
+        rows = torch.arange(lo.shape[0])
+        mid = (lo[rows, d] + hi[rows, d]) * 0.5
+        lo2, hi2 = lo.clone(), hi.clone()
+        hi1 = hi.clone()
+        hi1[rows, d] = mid
+        lo2[rows, d] = mid
+        return torch.cat([lo, lo2]), torch.cat([hi1, hi2])
+
+
+def _index_state(st: dict, idx):
+    out = {}
+    for key, v in st.items():
+        if isinstance(v, list):
+            out[key] = [None if x is None else (x[0][idx], x[1][idx]) for x in v]
+        else:
+            out[key] = (v[0][idx], v[1][idx])
+    return out

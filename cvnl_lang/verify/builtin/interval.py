@@ -1,0 +1,218 @@
+"""Interval evaluation of a Program on a batch of boxes (the cheap filter).
+
+Each node gets an enclosure [lo, hi] (float64 tensors of shape [B]) valid for every point of
+its box; operations round outward (see ``rounding``). An ``mlp`` node keeps its per-layer
+enclosures (pre-activations z, tanh t, sech^2 s, back-propagated q and delta) because the affine
+pass reuses them to tighten its mean-value linearisations.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .program import Program
+from .rounding import F64, INF, dn, lib_dn, lib_up, mid_rad, sanitize, up, up_sum
+
+HALF_PI = math.pi / 2
+
+
+def i_add(a, b):
+    lo, hi = dn(a[0] + b[0]), up(a[1] + b[1])
+    both_nonneg = (a[0] >= 0) & (b[0] >= 0)   # a sum of non-negatives is non-negative
+    lo = torch.where(both_nonneg, lo.clamp(min=0.0), lo)
+    return sanitize(lo, hi)
+
+
+def i_neg(a):
+    return -a[1], -a[0]
+
+
+def i_mul(a, b):
+    p = torch.stack([a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]])
+    lo, hi = sanitize(dn(p.min(0).values), up(p.max(0).values))
+    if torch.isnan(p).any():
+        bad = torch.isnan(p).any(0)
+        lo, hi = torch.where(bad, -INF, lo), torch.where(bad, INF, hi)
+    both_nonneg = (a[0] >= 0) & (b[0] >= 0)
+    return torch.where(both_nonneg, lo.clamp(min=0.0), lo), hi
+
+
+def i_scale(a, w: torch.Tensor):
+    """Interval times an exact float tensor w (broadcast)."""
+    p, q = a[0] * w, a[1] * w
+    return sanitize(dn(torch.minimum(p, q)), up(torch.maximum(p, q)))
+
+
+def _pow_pad(x, n):
+    return x.abs() * (2.0 * (n + 4) * 2.0 ** -53) + 2.0 ** -1000
+
+
+def i_powi(a, n: int):
+    lo, hi = a
+    if n % 2 == 1:
+        pl, ph = torch.pow(lo, n), torch.pow(hi, n)
+        return sanitize(dn(pl - _pow_pad(pl, n)), up(ph + _pow_pad(ph, n)))
+    alo, ahi = lo.abs(), hi.abs()
+    mn = torch.where((lo <= 0) & (hi >= 0), torch.zeros_like(lo), torch.minimum(alo, ahi))
+    mx = torch.maximum(alo, ahi)
+    pl, ph = torch.pow(mn, n), torch.pow(mx, n)
+    return sanitize(dn(pl - _pow_pad(pl, n)).clamp(min=0.0), up(ph + _pow_pad(ph, n)))
+
+
+def i_inv(a):
+    lo, hi = a
+    ok = (lo > 0) | (hi < 0)
+    rlo, rhi = dn(1.0 / hi), up(1.0 / lo)
+    return torch.where(ok, rlo, -INF), torch.where(ok, rhi, INF)
+
+
+def i_monotone(a, fn, lo_clamp=None, hi_clamp=None, domain_lo=None, strict=False):
+    lo, hi = a
+    rlo, rhi = lib_dn(fn(lo)), lib_up(fn(hi))
+    if lo_clamp is not None:
+        rlo, rhi = rlo.clamp(min=lo_clamp), rhi.clamp(min=lo_clamp)
+    if hi_clamp is not None:
+        rlo, rhi = rlo.clamp(max=hi_clamp), rhi.clamp(max=hi_clamp)
+    if domain_lo is not None:   # outside the domain anywhere in the box: no enclosure
+        bad = (lo <= domain_lo) if strict else (lo < domain_lo)
+        rlo, rhi = torch.where(bad, -INF, rlo), torch.where(bad, INF, rhi)
+    return sanitize(rlo, rhi)
+
+
+def i_tanh(a):
+    return i_monotone(a, torch.tanh, -1.0, 1.0)
+
+
+def i_exp(a):
+    return i_monotone(a, torch.exp, 0.0)
+
+
+def i_sqrt(a):
+    return i_monotone(a, torch.sqrt, 0.0, None, 0.0, False)
+
+
+def i_log(a):
+    return i_monotone(a, torch.log, None, None, 0.0, True)
+
+
+def _contains_point(lo, hi, offset, period=2 * math.pi):
+    """Does [lo, hi] (maybe) contain offset + k*period? Conservative: near misses count as hits."""
+    k = torch.ceil((lo - offset) / period)
+    pt = offset + k * period
+    slack = 1e-9 * (1.0 + lo.abs() + hi.abs())
+    return pt <= hi + slack
+
+
+def i_sin(a, shift=0.0):
+    """sin(x + shift); shift = pi/2 gives cos."""
+    lo, hi = a
+    fn = (lambda x: torch.sin(x)) if shift == 0.0 else (lambda x: torch.cos(x))
+    v1, v2 = fn(lo), fn(hi)
+    rlo, rhi = lib_dn(torch.minimum(v1, v2)), lib_up(torch.maximum(v1, v2))
+    has_max = _contains_point(lo, hi, HALF_PI - shift)
+    has_min = _contains_point(lo, hi, -HALF_PI - shift)
+    wide = ((hi - lo) >= 2 * math.pi) | (lo.abs() > 1e6) | (hi.abs() > 1e6) | ~torch.isfinite(lo) | ~torch.isfinite(hi)
+    rhi = torch.where(has_max | wide, 1.0, rhi.clamp(max=1.0))
+    rlo = torch.where(has_min | wide, -1.0, rlo.clamp(min=-1.0))
+    return rlo, rhi
+
+
+def i_cos(a):
+    return i_sin(a, HALF_PI)
+
+
+def i_tan(a):
+    lo, hi = a
+    pole = _contains_point(lo, hi, HALF_PI, math.pi) | ((hi - lo) >= math.pi) | (lo.abs() > 1e6) | (hi.abs() > 1e6)
+    rlo, rhi = lib_dn(torch.tan(lo)), lib_up(torch.tan(hi))
+    return sanitize(torch.where(pole, -INF, rlo), torch.where(pole, INF, rhi))
+
+
+def i_abs(a):
+    lo, hi = a
+    mn = torch.where((lo <= 0) & (hi >= 0), torch.zeros_like(lo), torch.minimum(lo.abs(), hi.abs()))
+    return mn, torch.maximum(lo.abs(), hi.abs())
+
+
+def i_sech2_from_tanh(t):
+    """s = 1 - t^2 over a tanh enclosure t (s in [0, 1])."""
+    t2 = i_powi(t, 2)
+    return dn(1.0 - t2[1]).clamp(0.0, 1.0), up(1.0 - t2[0]).clamp(0.0, 1.0)
+
+
+def i_linear(W: torch.Tensor, b: torch.Tensor | None, x):
+    """z = W x + b for interval vectors x ([B, m]) and an exact float matrix W ([H, m])."""
+    m, r = mid_rad(x[0], x[1])
+    aW = W.abs()
+    zc = m @ W.T + (b if b is not None else 0.0)
+    mag = m.abs() @ aW.T + (b.abs() if b is not None else 0.0)
+    zr = up_sum(r @ aW.T + mag * (2.0 * (W.shape[1] + 2) * 2.0 ** -53), W.shape[1] + 1)
+    return sanitize(dn(zc - zr), up(zc + zr))
+
+
+def i_mlp(nf_weights, x):
+    """Forward and backward interval pass of a tanh MLP; returns the per-layer state."""
+    layers = nf_weights
+    hidden, (WL, bL) = layers[:-1], layers[-1]
+    st = {"z": [], "t": [], "s": [], "q": [], "d": []}
+    a = x
+    for W, b in hidden:
+        z = i_linear(W, b, a)
+        t = i_tanh(z)
+        st["z"].append(z), st["t"].append(t), st["s"].append(i_sech2_from_tanh(t))
+        a = t
+    st["V"] = i_linear(WL, bL, a)
+    L = len(hidden)
+    st["q"], st["d"] = [None] * L, [None] * L
+    q = None
+    for k in range(L - 1, -1, -1):
+        if k == L - 1:
+            d = i_scale(st["s"][k], WL[0])
+        else:
+            q = i_linear(hidden[k + 1][0].T.contiguous(), None, st["d"][k + 1])
+            st["q"][k] = q
+            d = i_mul(st["s"][k], q)
+        st["d"][k] = d
+    st["grad"] = i_linear(hidden[0][0].T.contiguous(), None, st["d"][0])
+    return st
+
+
+UNARY_I = {"neg": i_neg, "inv": i_inv, "sqrt": i_sqrt, "exp": i_exp, "log": i_log, "sin": i_sin,
+           "cos": i_cos, "tan": i_tan, "tanh": i_tanh, "abs": i_abs}
+
+
+def eval_intervals(prog: Program, weights, lo: torch.Tensor, hi: torch.Tensor):
+    """Enclosures of every node over the boxes [lo, hi] ([B, n]). ``weights`` maps mlp node -> layers.
+
+    Returns (vals, mlp_states): vals[i] is (lo, hi) of node i (None for mlp nodes)."""
+    vals: list = []
+    states: dict[int, dict] = {}
+    for i, nd in enumerate(prog.nodes):
+        op = nd.op
+        if op == "var":
+            v = (lo[:, nd.data], hi[:, nd.data])
+        elif op == "const":
+            v = (torch.full((lo.shape[0],), nd.data[0], dtype=F64), torch.full((lo.shape[0],), nd.data[1], dtype=F64))
+        elif op == "add":
+            v = i_add(vals[nd.args[0]], vals[nd.args[1]])
+        elif op == "mul":
+            v = i_mul(vals[nd.args[0]], vals[nd.args[1]])
+        elif op == "powi":
+            v = i_powi(vals[nd.args[0]], nd.data)
+        elif op in UNARY_I:
+            v = UNARY_I[op](vals[nd.args[0]])
+        elif op == "mlp":
+            x = (torch.stack([vals[j][0] for j in nd.args], 1), torch.stack([vals[j][1] for j in nd.args], 1))
+            states[i] = i_mlp(weights[i], x)
+            v = None
+        elif op == "mlp_out":
+            st = states[nd.args[0]]
+            if nd.data == 0:
+                v = (st["V"][0][:, 0], st["V"][1][:, 0])
+            else:
+                v = (st["grad"][0][:, nd.data - 1], st["grad"][1][:, nd.data - 1])
+        else:
+            raise ValueError(f"unknown op {op}")
+        vals.append(v)
+    return vals, states

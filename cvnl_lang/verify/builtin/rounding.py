@@ -1,0 +1,61 @@
+"""Outward-rounding primitives for float64 torch tensors.
+
+Every float64 operation (+, -, *, /) is correctly rounded to nearest, so its exact result lies
+within half an ulp of the computed one: one ``nextafter`` step outward gives a rigorous bound
+(also for subnormals and overflow to +-inf). Library functions (tanh, exp, log, sin, ...) are not
+correctly rounded; we assume an error below 32 ulp (their documented accuracy is <= 1-4 ulp) and
+pad by a relative 2**-47 plus an absolute 2**-1000 before the outward step. Sums of m
+non-negative terms (radii, error magnitudes) are inflated by (1 + 2(m+2)u), which dominates
+Higham's gamma_m = m u / (1 - m u), and then stepped up once.
+"""
+from __future__ import annotations
+
+import torch
+
+F64 = torch.float64
+U = 2.0 ** -53            # unit roundoff
+LIB_REL = 2.0 ** -47       # library function padding (32 ulp relative)
+TINY = 2.0 ** -1000        # absolute padding covering underflow
+INF = float("inf")
+_NEG_INF = torch.tensor(-INF, dtype=F64)
+_POS_INF = torch.tensor(INF, dtype=F64)
+
+
+def dn(x: torch.Tensor) -> torch.Tensor:
+    return torch.nextafter(x, _NEG_INF)
+
+
+def up(x: torch.Tensor) -> torch.Tensor:
+    return torch.nextafter(x, _POS_INF)
+
+
+def up_sum(x: torch.Tensor, m: int) -> torch.Tensor:
+    """A rigorous upper bound of an exact sum of m >= 1 non-negative terms computed as ``x``."""
+    return up(x * (1.0 + 2.0 * (m + 2) * U) + TINY)
+
+
+def lib_dn(x: torch.Tensor) -> torch.Tensor:
+    return dn(x - (x.abs() * LIB_REL + TINY))
+
+
+def lib_up(x: torch.Tensor) -> torch.Tensor:
+    return up(x + (x.abs() * LIB_REL + TINY))
+
+
+def sanitize(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """NaN bounds (inf - inf, 0 * inf, domain errors) become the whole line: never a proof."""
+    bad = torch.isnan(lo) | torch.isnan(hi)
+    if bool(bad.any()):
+        lo = torch.where(bad, -INF, lo)
+        hi = torch.where(bad, INF, hi)
+    return lo, hi
+
+
+def mid_rad(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A float midpoint m and radius r with [lo, hi] inside [m - r, m + r] (r rounded up)."""
+    m = lo * 0.5 + hi * 0.5
+    fin = torch.isfinite(m)
+    m = torch.where(fin, m, torch.zeros_like(m))
+    r = up(torch.maximum(up(hi - m), up(m - lo)))
+    r = torch.where(fin & torch.isfinite(lo) & torch.isfinite(hi), r, INF)
+    return m, r

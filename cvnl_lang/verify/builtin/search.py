@@ -1,0 +1,199 @@
+"""Branch and bound over box batches: ``prove`` (depth-first) and ``sup`` (best-first)."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import torch
+
+from cvnl_lang.compiler.obligation import Obligation
+
+from .certificate import make_certificate
+from .evaluator import Evaluator
+from .rounding import F64
+
+
+@dataclass
+class VerifierOptions:
+    max_boxes: int = 2_000_000      # boxes evaluated in total
+    min_width: float = 1e-9          # a box narrower than this on every edge is not split
+    time_limit_s: float = 60.0
+    chunk: int = 8192                # boxes per torch batch
+    threads: int = 1                 # torch.set_num_threads; 2 threads were 20x slower on these VMs
+    certificate: bool = True         # collect the leaf boxes
+
+
+@dataclass
+class ProofResult:
+    status: str                                    # PROVED | REFUTED | UNKNOWN
+    counterexample: dict[str, float] | None = None
+    leaves: int = 0
+    boxes_processed: int = 0
+    time_s: float = 0.0
+    certificate: dict | None = None
+    reason: str | None = None
+    counterexample_value: float | None = None      # a certified lower bound of the goal there
+
+
+@dataclass
+class SupResult:
+    lower: float                                   # from a feasible witness; -inf if none
+    upper: float                                   # sound: sup <= upper
+    empty: bool = False
+    witness: dict[str, float] | None = None
+    certificate: dict | None = None
+    boxes_processed: int = 0
+    time_s: float = 0.0
+    converged: bool = False
+    reason: str | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def _setup(options: VerifierOptions | None) -> VerifierOptions:
+    options = options or VerifierOptions()
+    torch.set_num_threads(max(1, options.threads))
+    return options
+
+
+def _point_dict(ev: Evaluator, pt) -> dict[str, float]:
+    return {str(v): float(x) for v, x in zip(ev.variables, pt)}
+
+
+def prove(ob: Obligation, options: VerifierOptions | None = None) -> ProofResult:
+    """Decide ``for all x in region: goal <= bound``. PROVED only when every leaf box is closed by a
+    rigorous test; REFUTED only with a point whose outward-rounded evaluation confirms the violation."""
+    if ob.bound is None:
+        raise ValueError(f"obligation {ob.id} is a query (bound None): use sup()")
+    opt = _setup(options)
+    t0 = time.perf_counter()
+    ev = Evaluator(ob)
+    return prove_with(ev, opt, t0)
+
+
+def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
+    stack_lo, stack_hi = [ev.root_lo[None]], [ev.root_hi[None]]
+    pending = 1
+    leaf_lo, leaf_hi, leaf_test = [], [], []
+    processed = 0
+
+    def result(status, **kw):
+        leaves = sum(x.shape[0] for x in leaf_lo)
+        cert = None
+        if status == "PROVED" and opt.certificate:
+            cert = make_certificate(ev, torch.cat(leaf_lo), torch.cat(leaf_hi), torch.cat(leaf_test), ev.bound)
+        return ProofResult(status, leaves=leaves, boxes_processed=processed, time_s=time.perf_counter() - t0,
+                           certificate=cert, **kw)
+
+    while pending:
+        if processed >= opt.max_boxes:
+            return result("UNKNOWN", reason=f"box budget {opt.max_boxes} exhausted")
+        if time.perf_counter() - t0 > opt.time_limit_s:
+            return result("UNKNOWN", reason=f"time limit {opt.time_limit_s} s reached")
+        lo, hi = torch.cat(stack_lo), torch.cat(stack_hi)
+        take = min(opt.chunk, lo.shape[0])
+        stack_lo, stack_hi = [lo[:-take]] if take < lo.shape[0] else [], [hi[:-take]] if take < lo.shape[0] else []
+        lo, hi = lo[-take:], hi[-take:]
+        processed += take
+        goal, _cons, miss = ev.enclose(lo, hi)
+        closed_goal = goal[1] <= ev.bound_dn
+        closed = closed_goal | (miss > 0)
+        if closed.any():
+            leaf_lo.append(lo[closed]), leaf_hi.append(hi[closed])
+            leaf_test.append(torch.where(closed_goal[closed], 0, miss[closed]))
+        lo, hi = lo[~closed], hi[~closed]
+        if lo.shape[0]:
+            centres = (lo + hi) * 0.5
+            gv, feas = ev.point_values(centres)
+            bad = feas & (gv[0] > ev.bound_up)
+            if bad.any():
+                k = int(torch.nonzero(bad)[0])
+                pt = centres[k].tolist()
+                if ev.point_in_box_exactly(pt):
+                    return result("REFUTED", counterexample=_point_dict(ev, pt),
+                                  counterexample_value=float(gv[0][k]))
+            if ((hi - lo) < opt.min_width).all(1).any():
+                return result("UNKNOWN", reason=f"minimum box width {opt.min_width} reached undecided")
+            lo, hi = ev.split(lo, hi)
+            stack_lo.append(lo), stack_hi.append(hi)
+        pending = sum(x.shape[0] for x in stack_lo)
+    return result("PROVED")
+
+
+def sup(ob: Obligation, tol: float, options: VerifierOptions | None = None) -> SupResult:
+    """Certified bounds lower <= sup_{region} goal <= upper by best-first branch and bound."""
+    opt = _setup(options)
+    t0 = time.perf_counter()
+    ev = Evaluator(ob, bound=None)
+    return sup_with(ev, tol, opt, t0)
+
+
+def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupResult:
+    slack = tol / 8.0               # head-room so an independent re-check of ub <= upper is not razor-thin
+    q_lo, q_hi = ev.root_lo[None], ev.root_hi[None]
+    goal, _c, miss = ev.enclose(q_lo, q_hi, refine_all=True)
+    leaf_lo, leaf_hi, leaf_test = [], [], []
+    if miss[0] > 0:
+        leaf_lo, leaf_hi, leaf_test = [q_lo], [q_hi], [miss]
+        q_lo, q_hi, q_ub = q_lo[:0], q_hi[:0], goal[1][:0]
+    else:
+        q_ub = goal[1]
+    lower, witness, pruned_max = -math.inf, None, -math.inf
+    processed, reason, converged = 1, None, False
+    while True:
+        upper_now = max(float(q_ub.max()) if q_ub.numel() else -math.inf, pruned_max)
+        if q_ub.numel() == 0 or upper_now + slack - lower <= tol:
+            converged = True
+            break
+        if processed >= opt.max_boxes:
+            reason = f"box budget {opt.max_boxes} exhausted"
+            break
+        if time.perf_counter() - t0 > opt.time_limit_s:
+            reason = f"time limit {opt.time_limit_s} s reached"
+            break
+        splittable = ~((q_hi - q_lo) < opt.min_width).all(1)
+        if not splittable.any():
+            reason = f"minimum box width {opt.min_width} reached"
+            break
+        score = torch.where(splittable, q_ub, -math.inf)
+        take = min(opt.chunk // 2, int(splittable.sum()))
+        top = torch.topk(score, take).indices
+        keep = torch.ones(q_ub.shape[0], dtype=torch.bool)
+        keep[top] = False
+        lo, hi = ev.split(q_lo[top], q_hi[top])
+        q_lo, q_hi, q_ub = q_lo[keep], q_hi[keep], q_ub[keep]
+        processed += lo.shape[0]
+        goal, _c, miss = ev.enclose(lo, hi, refine_all=True)
+        centres = (lo + hi) * 0.5
+        gv, feas = ev.point_values(centres)
+        cand = torch.where(feas, gv[0], -math.inf)
+        if cand.numel() and float(cand.max()) > lower:
+            k = int(torch.argmax(cand))
+            pt = centres[k].tolist()
+            if ev.point_in_box_exactly(pt):
+                lower, witness = float(cand[k]), _point_dict(ev, pt)
+        region_leaf = miss > 0
+        if region_leaf.any():
+            leaf_lo.append(lo[region_leaf]), leaf_hi.append(hi[region_leaf]), leaf_test.append(miss[region_leaf])
+        prune = ~region_leaf & (goal[1] <= lower)
+        if prune.any():
+            leaf_lo.append(lo[prune]), leaf_hi.append(hi[prune])
+            leaf_test.append(torch.zeros(int(prune.sum()), dtype=torch.long))
+            pruned_max = max(pruned_max, float(goal[1][prune].max()))
+        live = ~region_leaf & ~prune
+        q_lo, q_hi, q_ub = torch.cat([q_lo, lo[live]]), torch.cat([q_hi, hi[live]]), torch.cat([q_ub, goal[1][live]])
+    upper = max(float(q_ub.max()) if q_ub.numel() else -math.inf, pruned_max)
+    empty = upper == -math.inf and witness is None
+    if not empty:
+        upper = math.nextafter(upper + slack, math.inf) if math.isfinite(upper) else upper
+    cert = None
+    if opt.certificate and not math.isnan(upper) and upper != math.inf:
+        all_lo = torch.cat(leaf_lo + [q_lo]) if leaf_lo or q_lo.numel() else q_lo
+        all_hi = torch.cat(leaf_hi + [q_hi]) if leaf_hi or q_hi.numel() else q_hi
+        all_t = torch.cat(leaf_test + [torch.zeros(q_lo.shape[0], dtype=torch.long)])
+        bound = None if empty else Fraction(upper)
+        cert = make_certificate(ev, all_lo, all_hi, all_t, bound)
+    return SupResult(lower=lower, upper=upper, empty=empty, witness=witness, certificate=cert,
+                     boxes_processed=processed, time_s=time.perf_counter() - t0, converged=converged,
+                     reason=reason)
