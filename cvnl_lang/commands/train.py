@@ -1,0 +1,69 @@
+"""`cvnlc train FILE|DIR`: train the neural Lyapunov candidates of a model (Zubov PDE)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from cvnl_lang.diagnostics import Diagnostic, ModelError
+
+HELP = "train neural Lyapunov functions (Zubov PDE)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("model", metavar="FILE|DIR", help="a .net model, or a compiled directory holding ir.json")
+    parser.add_argument("-o", "--out", metavar="OUT", help="output directory (default: DIR itself, or FILE's stem)")
+    parser.add_argument("--jobs", type=int, default=2, help="training processes in parallel (default 2)")
+    parser.add_argument("--preset", choices=["paper", "fast"], help="training preset (default: the model's, else fast)")
+    parser.add_argument("--epochs", type=int, help="override the number of epochs (smoke runs)")
+    parser.add_argument("--collocation", type=int, help="override the collocation points per epoch")
+    parser.add_argument("--data", type=int, help="override the number of trajectory data points")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--json", action="store_true", help="print {subsystem: weights path} as JSON")
+
+
+def load_ir(path: Path):
+    """A SystemIR from a .net file (through the language front end) or a compiled DIR/ir.json."""
+    from cvnl_lang.compiler.ir import SystemIR
+    if path.is_dir():
+        ir_file = path / "ir.json"
+        if not ir_file.is_file():
+            raise ModelError([Diagnostic("E101", f"{path} is a directory without ir.json",
+                                         hint="run `cvnlc compile MODEL -o DIR` first, or pass the .net file")])
+        try:
+            return SystemIR.loads(ir_file.read_text(encoding="utf-8"))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ModelError([Diagnostic("E101", f"{ir_file} is not a valid cvnl IR file: {type(e).__name__}: {e}")])
+    if not path.is_file():
+        raise ModelError([Diagnostic("E101", f"no such file or directory: {path}")])
+    try:
+        from cvnl_lang.semantics import load_model
+    except ImportError:
+        raise ModelError([Diagnostic("E101", "this build cannot read .net files yet (cvnl_lang.semantics.load_model "
+                                             "is missing)", hint="pass a compiled directory with ir.json")])
+    result = load_model(path)
+    return getattr(result, "ir", result)
+
+
+def run(args) -> int:
+    from cvnl_lang.train.runner import train_all
+    for key in ("jobs", "epochs", "collocation", "data"):
+        value = getattr(args, key)
+        if value is not None and value <= 0:
+            raise ModelError([Diagnostic("E311", f"--{key} must be positive, got {value}")])
+    path = Path(args.model)
+    ir = load_ir(path)
+    out = Path(args.out) if args.out else (path if path.is_dir() else path.with_suffix(""))
+    overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
+    paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
+                      preset=args.preset)
+    if args.json:
+        print(json.dumps({k: str(v) for k, v in sorted(paths.items())}, indent=2))
+    else:
+        for sub, p in sorted(paths.items(), key=lambda kv: [int(t) if t.isdigit() else t for t in _split(kv[0])]):
+            print(f"{sub}: {p}")
+    return 0
+
+
+def _split(name: str) -> list[str]:
+    import re
+    return re.findall(r"\d+|\D+", name)

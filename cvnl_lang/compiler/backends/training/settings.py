@@ -1,0 +1,106 @@
+"""Training settings: the two presets and how a `.net`'s neural block resolves against them.
+
+Resolution (the effective settings are written into each script and into its weights' metadata):
+
+* The preset is ``settings["preset"]`` or ``settings["training"]["preset"]`` (or a command-line
+  override); when none is named it is ``"fast"``.
+* ``"paper"`` reproduces Section IV-A of the paper: a fixed set of uniform collocation points,
+  minibatch Adam at a constant rate. Every key of the model's ``training`` block overrides the
+  preset, so a `.net` that writes the paper's numbers (300,000 points, batch 32, 20 epochs,
+  lr 1e-3, 3,000 data points) gets exactly them.
+* ``"fast"`` is this project's default: fresh uniform points every epoch, large batches, Adam with
+  a cosine-decaying rate, then an L-BFGS polish. Its budget keys (collocation, batch, epochs, lr,
+  data) belong to that method, so the model's paper-style budget keys do not apply to it and are
+  listed under ``"ignored"``; ``seed`` and anything under ``training.fast`` do apply.
+* Command-line overrides (``--epochs/--collocation/--data``) win over everything: they are for
+  smoke runs and change the job's identity for skip-by-hash.
+"""
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
+
+# Shared by both presets: data generation and the boundary condition near the origin.
+_COMMON: dict[str, Any] = {
+    "seed": 0,
+    "optimizer": "adam",
+    "data_horizon": "40",        # T of the forward integration; the tail beyond T uses x(T)' P x(T)
+    "data_dt": "0.01",           # RK4 step
+    "divergence_factor": "100",  # diverged when |x| > factor * (largest box half-width)
+    "boundary_fraction": "0.1",  # boundary points lie in the box scaled by this factor around 0
+    "boundary_margin": "0.1",    # c1 = (1 - m) lambda_min(P), c2 = (1 + m) lambda_max(P)
+    "holdout_data": 1000,        # held-out trajectories for the reported data MSE
+    "holdout_collocation": 20000,
+    "loss_weights": {"residual": "1", "boundary": "1", "data": "1"},
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {**_COMMON, "collocation": 300000, "data": 3000, "epochs": 20, "lr": "1e-3", "batch": 32,
+              "data_batch": 32, "boundary_batch": 32, "sampling": "fixed", "schedule": "constant",
+              "lr_final": "1e-3", "lbfgs_steps": 0},
+    "fast": {**_COMMON, "collocation": 32768, "data": 3000, "epochs": 40, "lr": "3e-3", "batch": 1024,
+             "data_batch": 0, "boundary_batch": 256, "sampling": "resample", "schedule": "cosine",
+             "lr_final": "1e-5", "lbfgs_steps": 200},
+}
+# data_batch 0 = the whole data set in every step.
+
+OVERRIDABLE = ("epochs", "collocation", "data")
+ACTIVATIONS = ("tanh",)
+PSI_FORMS = {"alpha * (1 + W) * norm2(x)": "alpha_one_plus_w", "alpha * norm2(x)": "alpha",
+             "alpha_one_plus_w": "alpha_one_plus_w", "alpha": "alpha"}
+
+
+def _err(code: str, msg: str, span: Span | None, hint: str | None = None) -> ModelError:
+    return ModelError([Diagnostic(code, msg, span, hint=hint)])
+
+
+def resolve(settings: dict[str, Any], span: Span | None = None, *, preset: str | None = None,
+            overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The effective, fully explicit training settings for one neural candidate."""
+    training = dict(settings.get("training") or {})
+    name = preset or settings.get("preset") or training.pop("preset", None) or "fast"
+    training.pop("preset", None)
+    if name not in PRESETS:
+        raise _err("E310", f"unknown training preset {name!r}", span, hint="use \"paper\" or \"fast\"")
+    eff = copy.deepcopy(PRESETS[name])
+    ignored: list[str] = []
+    fast_extra = training.pop("fast", None) or {}
+    for key, value in sorted(training.items()):
+        if key not in eff:
+            raise _err("E311", f"unknown training setting {key!r}", span,
+                       hint="known: " + ", ".join(sorted(eff)))
+        if name == "fast" and key != "seed":
+            ignored.append(key)
+            continue
+        eff[key] = value
+    if name == "fast":
+        for key, value in sorted(dict(fast_extra).items()):
+            if key not in eff:
+                raise _err("E311", f"unknown training setting fast.{key}", span)
+            eff[key] = value
+    for key, value in sorted((overrides or {}).items()):
+        if value is None:
+            continue
+        if key not in OVERRIDABLE:
+            raise _err("E311", f"training override {key!r} is not one of {', '.join(OVERRIDABLE)}", span)
+        eff[key] = int(value)
+    hidden = [int(h) for h in settings.get("hidden", [30, 30])]
+    if not hidden or any(h <= 0 for h in hidden):
+        raise _err("E312", f"hidden layer sizes must be positive, got {hidden}", span)
+    activation = str(settings.get("activation", "tanh"))
+    if activation not in ACTIVATIONS:
+        raise _err("E313", f"activation {activation!r} is not supported by the training back end", span,
+                   hint="use tanh")
+    zubov = dict(settings.get("zubov") or {})
+    psi = PSI_FORMS.get(str(zubov.get("psi", "alpha * (1 + W) * norm2(x)")))
+    if psi is None:
+        raise _err("E314", f"Zubov psi {zubov.get('psi')!r} is not one of the paper's two forms", span,
+                   hint="alpha * (1 + W) * norm2(x)  or  alpha * norm2(x)")
+    for key in ("epochs", "collocation", "data", "batch"):
+        if int(eff[key]) <= 0:
+            raise _err("E311", f"training setting {key} must be positive, got {eff[key]}", span)
+    return {"preset": name, "hidden": hidden, "activation": activation,
+            "zubov": {"alpha": str(zubov.get("alpha", "0.1")), "psi": psi},
+            "training": eff, "ignored": ignored}

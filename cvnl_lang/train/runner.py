@@ -1,0 +1,143 @@
+"""`cvnlc train`: run the generated training scripts in parallel processes.
+
+Each distinct subsystem's script runs as its own process with one torch thread, reporting epochs
+as JSON lines that drive a rich progress bar per subsystem and one overall. A job whose weights
+already carry its content hash is skipped; a killed job resumes from its last epoch checkpoint
+(the scripts keep it in WEIGHTS/.ckpt), because the scripts draw every epoch's points from a seed
+of their own.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from cvnl_lang.compiler.backends.training.emit import TrainingJob, emit_training_scripts
+from cvnl_lang.diagnostics import Diagnostic, ModelError
+from cvnl_lang.train.weights import read_meta
+
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def job_is_current(job: TrainingJob, weights_dir: Path) -> bool:
+    """True when every subsystem of the job has weights whose metadata carries the job's hash."""
+    for sub in job.subsystems:
+        pt = weights_dir / f"{sub}.pt"
+        meta = read_meta(pt)
+        if not pt.is_file() or meta is None or meta.get("hash") != job.hash:
+            return False
+    return True
+
+
+class _Progress:
+    """rich bars when asked for and available, silence otherwise."""
+
+    def __init__(self, enabled: bool, jobs: list[TrainingJob]):
+        self.bars = None
+        self.lock = threading.Lock()
+        if not enabled:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        self.bars = Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(),
+                             TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
+                             transient=False, redirect_stdout=False, redirect_stderr=False)
+        self.total = self.bars.add_task("overall", total=len(jobs), status="")
+        self.tasks = {j.name: self.bars.add_task(", ".join(j.subsystems), total=int(j.settings["training"]["epochs"]),
+                                                 status="waiting") for j in jobs}
+
+    def __enter__(self):
+        if self.bars is not None:
+            self.bars.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.bars is not None:
+            self.bars.stop()
+
+    def update(self, job: TrainingJob, event: dict) -> None:
+        if self.bars is None:
+            return
+        with self.lock:
+            task = self.tasks[job.name]
+            kind = event.get("event")
+            if kind == "data":
+                self.bars.update(task, status=f"data ready ({event.get('seconds', 0):.1f}s)")
+            elif kind == "resume":
+                self.bars.update(task, completed=event["epoch"], status=f"resumed at epoch {event['epoch']}")
+            elif kind == "epoch":
+                self.bars.update(task, completed=event["epoch"],
+                                 status=f"loss {event['loss']:.2e} residual {event['residual']:.2e}")
+            elif kind == "done":
+                self.bars.update(task, status=f"done: residual {event['residual_holdout']:.2e} "
+                                              f"data {event['data_mse_holdout']:.2e}")
+                self.bars.advance(self.total)
+            elif kind == "skipped":
+                self.bars.update(task, completed=self.bars.tasks[task].total, status="unchanged (skipped)")
+                self.bars.advance(self.total)
+            elif kind == "failed":
+                self.bars.update(task, status="[red]failed[/red]")
+                self.bars.advance(self.total)
+
+
+def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> tuple[int, str]:
+    cmd = [sys.executable, str(job.script), "--out", str(weights_dir), "--progress", "jsonl",
+           "--cache", str(weights_dir / ".cache")]
+    env = dict(os.environ, **THREAD_ENV)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    stderr_chunks: list[str] = []
+    reader = threading.Thread(target=lambda: stderr_chunks.append(proc.stderr.read()), daemon=True)
+    reader.start()
+    try:
+        for line in proc.stdout:
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue
+            event["job"] = job.name
+            log.append(event)
+            progress.update(job, event)
+        rc = proc.wait()
+    except BaseException:
+        proc.terminate()  # Ctrl-C: the checkpoint of the last finished epoch stays for a resume
+        proc.wait()
+        raise
+    reader.join()
+    return rc, "".join(stderr_chunks)
+
+
+def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, progress: bool = True,
+              preset: str | None = None, log: list | None = None) -> dict[str, Path]:
+    """Emit the scripts, run those whose weights are stale, and return {subsystem: weights .pt}.
+
+    Weights land in OUT/weights/<subsystem>.pt (+ .json). ``log`` (a list) receives every
+    progress event, ``{"event": "skipped", "job": ...}`` included, for callers and tests.
+    """
+    out_dir = Path(out_dir)
+    weights_dir = out_dir / "weights"
+    weights_dir.mkdir(parents=True, exist_ok=True)
+    planned = emit_training_scripts(ir, out_dir, preset=preset, overrides=overrides)
+    events = log if log is not None else []
+    todo = []
+    with _Progress(progress and sys.stderr.isatty(), planned) as bars:
+        for job in planned:
+            if job_is_current(job, weights_dir):
+                events.append({"event": "skipped", "job": job.name})
+                bars.update(job, {"event": "skipped"})
+            else:
+                todo.append(job)
+        failures: list[Diagnostic] = []
+        with ThreadPoolExecutor(max_workers=max(1, int(jobs))) as pool:
+            results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events), todo)))
+        for job, (rc, err) in results:
+            if rc != 0 or not job_is_current(job, weights_dir):
+                bars.update(job, {"event": "failed"})
+                tail = [l for l in err.strip().splitlines() if l.strip()][-3:]
+                failures.append(Diagnostic("E330", f"training {', '.join(job.subsystems)} failed (exit {rc})", None,
+                                           notes=tuple(tail) + (f"script: {job.script}",)))
+    if failures:
+        raise ModelError(failures)
+    return {sub: weights_dir / f"{sub}.pt" for job in planned for sub in job.subsystems}
