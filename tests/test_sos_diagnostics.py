@@ -1,4 +1,4 @@
-"""Inputs SOS synthesis cannot use are diagnostics (E305, E306), never tracebacks."""
+"""Inputs SOS synthesis cannot use are diagnostics (E340, E341), never tracebacks."""
 from __future__ import annotations
 
 import json
@@ -21,11 +21,11 @@ def codes(excinfo) -> list[str]:
 
 
 @pytest.mark.parametrize("bad", [sp.sin(x1), sp.tanh(x2) * x1, x1 / (1 + x2**2), sp.sqrt(x1)])
-def test_non_polynomial_dynamics_is_E305(bad):
+def test_non_polynomial_dynamics_is_E340(bad):
     f = sp.Matrix([-x2, -x1 + bad])
     with pytest.raises(ModelError) as err:
         polynomial_field(f, [x1, x2])
-    assert codes(err) == ["E305"]
+    assert codes(err) == ["E340"]
     diag = err.value.diagnostics[0]
     assert "S1.x2" in diag.message and "polynomial" in diag.message
     assert diag.hint and "neural" in diag.hint
@@ -37,14 +37,14 @@ def test_non_polynomial_rejected_before_any_sdp():
     f = sp.Matrix([-x1 + sp.sin(x2), sp.exp(x1) - 1])
     with pytest.raises(ModelError) as err:
         sos_lyapunov(f, [x1, x2], P)
-    assert codes(err) == ["E305", "E305"]  # both components reported at once
+    assert codes(err) == ["E340", "E340"]  # both components reported at once
 
 
-def test_free_parameter_is_E305():
+def test_free_parameter_is_E340():
     a = sp.Symbol("a")
     with pytest.raises(ModelError) as err:
         polynomial_field(sp.Matrix([-a * x1, -x2]), [x1, x2])
-    assert codes(err) == ["E305"] and "'a'" in err.value.diagnostics[0].message
+    assert codes(err) == ["E340"] and "'a'" in err.value.diagnostics[0].message
 
 
 def test_exact_coefficients_are_kept():
@@ -59,13 +59,13 @@ def test_exact_coefficients_are_kept():
     ({"degree": 5}, "even"),
     ({"shape": "round"}, "unknown shape"),
 ])
-def test_unusable_inputs_are_E306(kwargs, fragment):
+def test_unusable_inputs_are_E341(kwargs, fragment):
     pytest.importorskip("cvxpy")
     from cvnl_lang.sos import sos_lyapunov
     args = {"P": P, **kwargs}
     with pytest.raises(ModelError) as err:
         sos_lyapunov(sp.Matrix([-x1, -x2]), [x1, x2], **args)
-    assert codes(err) == ["E306"]
+    assert codes(err) == ["E341"]
     assert fragment in err.value.diagnostics[0].message
 
 
@@ -74,7 +74,7 @@ def test_origin_must_be_an_equilibrium():
     from cvnl_lang.sos import sos_lyapunov
     with pytest.raises(ModelError) as err:
         sos_lyapunov(sp.Matrix([-x1 + 1, -x2]), [x1, x2], P)
-    assert codes(err) == ["E306"] and "equilibrium" in err.value.diagnostics[0].message
+    assert codes(err) == ["E341"] and "equilibrium" in err.value.diagnostics[0].message
 
 
 def test_rounding_is_exact_decimal_and_round_trips(tmp_path):

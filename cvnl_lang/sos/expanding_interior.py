@@ -18,7 +18,7 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.diagnostics import Diagnostic, ModelError
+from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
 from cvnl_lang.sos import numpoly as npl
 from cvnl_lang.sos.numpoly import BAD_SOS_INPUT, NumPoly
 from cvnl_lang.sos.result import SOSResult, rounded_terms
@@ -29,17 +29,23 @@ from cvnl_lang.sos.steps import Problem, beta_step, gamma_step, v_step
 def sos_lyapunov(f: sp.Matrix, x: list[sp.Symbol], P: sp.Matrix, degree: int = 6,
                  multiplier_degree: int = 4, iterations: int = 15, box=None,
                  progress: bool = False, shape: str = "P", rel_tol: float = 1e-3,
-                 stall_tol: float = 1e-3) -> SOSResult:
+                 stall_tol: float = 1e-3, box_margin: float = 0.0, decrease_margin: float = 1e-6,
+                 span: Span | None = None) -> SOSResult:
     """SOS Lyapunov candidate for ẋ = f(x) by the expanding-interior method.
 
     ``box``: optional [(lo, hi), ...] per state with lo < 0 < hi; the γ-step then also
     certifies {V ≤ γ} ⊂ box. ``shape``: "P" (p = xᵀPx) or "identity" (p = xᵀx).
-    Raises ModelError E305 for non-polynomial dynamics, E306 for unusable P, box or origin."""
+    ``box_margin``: certify containment in the box shrunk by this fraction (0.01 keeps the set
+    1% away from the walls, which a sound re-check at the claimed level needs).
+    ``decrease_margin``: ε in ∇V·f <= -ε|y|² and V >= ε|y|² (y = x / box half-widths).
+    ``span``: where diagnostics point (e.g. the `lyapunov sos` block).
+    Raises ModelError E340 for non-polynomial dynamics, E341 for unusable P, box or origin."""
     started = time.perf_counter()
     x = list(x)
     n = len(x)
-    field_exact = npl.polynomial_field(f, x)
-    p_matrix = _check_inputs(field_exact, x, P, box, shape, degree, multiplier_degree)
+    field_exact = npl.polynomial_field(f, x, span)
+    p_matrix = _check_inputs(field_exact, x, P, box, shape, degree, multiplier_degree, span,
+                             box_margin, decrease_margin)
     scales = (np.array([max(abs(float(lo)), abs(float(hi))) for lo, hi in box])
               if box is not None else np.ones(n))
 
@@ -50,13 +56,15 @@ def sos_lyapunov(f: sp.Matrix, x: list[sp.Symbol], P: sp.Matrix, degree: int = 6
     shape_x = npl.quadratic_form(p_matrix if shape == "P" else np.eye(n))
     box_polys = []
     for k, (lo, hi) in enumerate(box or []):
-        lo_y, hi_y = float(lo) / scales[k], float(hi) / scales[k]
+        lo_y, hi_y = ((1.0 - box_margin) * float(lo) / scales[k],
+                      (1.0 - box_margin) * float(hi) / scales[k])
         unit = tuple(int(i == k) for i in range(n))
         square = tuple(2 * int(i == k) for i in range(n))
         zero = (0,) * n
         box_polys.append({square: -1.0, unit: lo_y + hi_y, zero: -lo_y * hi_y})
     problem = Problem(n=n, field=field, shape=npl.substitute_scaling(shape_x, scales),
-                      box=box_polys, degree=degree, multiplier_degree=multiplier_degree)
+                      box=box_polys, degree=degree, multiplier_degree=multiplier_degree,
+                      eps=decrease_margin)
 
     history: list[dict] = []
     best = None  # (beta, gamma, V)
@@ -111,32 +119,40 @@ def _normalised(v: NumPoly, scales: np.ndarray, p_matrix: np.ndarray) -> tuple[N
     return npl.scale(v_x, factor), factor
 
 
-def _check_inputs(field_exact, x, P, box, shape, degree, multiplier_degree) -> np.ndarray:
+def _check_inputs(field_exact, x, P, box, shape, degree, multiplier_degree, span,
+                  box_margin=0.0, decrease_margin=1e-6) -> np.ndarray:
     n = len(x)
     bad = []
     zero = (0,) * n
     for k, fk in enumerate(field_exact):
         if fk.get(zero, Fraction(0)) != 0:
             bad.append(Diagnostic(BAD_SOS_INPUT, f"the origin is not an equilibrium: "
-                                  f"d{x[k]}/dt = {fk[zero]} at 0", None))
+                                  f"d{x[k]}/dt = {fk[zero]} at 0", span))
     try:
         p_matrix = np.array([[float(P[i, j]) for j in range(n)] for i in range(n)])
     except (TypeError, IndexError, ValueError):
         raise ModelError([Diagnostic(BAD_SOS_INPUT, f"P must be a numeric {n}x{n} matrix",
-                                     None)]) from None
+                                     span)]) from None
     if not np.allclose(p_matrix, p_matrix.T) or np.linalg.eigvalsh(
             0.5 * (p_matrix + p_matrix.T)).min() <= 0:
-        bad.append(Diagnostic(BAD_SOS_INPUT, "P must be symmetric positive definite", None))
+        bad.append(Diagnostic(BAD_SOS_INPUT, "P must be symmetric positive definite", span))
     if box is not None:
-        if len(box) != n or any(not float(lo) < 0 < float(hi) for lo, hi in box):
+        try:
+            usable = len(box) == n and all(float(lo) < 0 < float(hi) for lo, hi in box)
+        except (TypeError, ValueError):
+            usable = False
+        if not usable:
             bad.append(Diagnostic(BAD_SOS_INPUT, "the box must give (lo, hi) with lo < 0 < hi "
-                                  "for every state", None))
+                                  "for every state", span))
+    if not (0.0 <= box_margin < 1.0 and decrease_margin > 0.0):
+        bad.append(Diagnostic(BAD_SOS_INPUT, "need 0 <= box_margin < 1 and decrease_margin > 0",
+                              span))
     if shape not in ("P", "identity"):
         bad.append(Diagnostic(BAD_SOS_INPUT, f"unknown shape {shape!r} (use 'P' or 'identity')",
-                              None))
+                              span))
     if degree < 2 or degree % 2 or multiplier_degree < 0 or multiplier_degree % 2:
         bad.append(Diagnostic(BAD_SOS_INPUT, "degree must be even and >= 2, multiplier_degree "
-                              "even and >= 0", None,
+                              "even and >= 0", span,
                               hint="the paper uses degree = 6, multiplier_degree = 4"))
     if bad:
         raise ModelError(bad)

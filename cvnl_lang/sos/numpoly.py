@@ -12,13 +12,14 @@ from itertools import product
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.diagnostics import Diagnostic, ModelError
+from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
 
 Monomial = tuple[int, ...]
 NumPoly = dict[Monomial, float]
 
-NON_POLYNOMIAL = "E305"  # SOS needs polynomial dynamics
-BAD_SOS_INPUT = "E306"   # origin not an equilibrium, P not positive definite, bad box
+# E305/E306 are taken by the semantic checks of lyapunov/strategy blocks; these are SOS-only
+NON_POLYNOMIAL = "E340"  # SOS needs polynomial dynamics
+BAD_SOS_INPUT = "E341"   # origin not an equilibrium, P not positive definite, bad box
 
 
 def monomials(n_vars: int, min_degree: int, max_degree: int,
@@ -103,10 +104,11 @@ def _exact(c) -> Fraction:
     raise TypeError(c)
 
 
-def polynomial_field(f: sp.Matrix, x: list[sp.Symbol]) -> list[dict[Monomial, Fraction]]:
+def polynomial_field(f: sp.Matrix, x: list[sp.Symbol],
+                     span: Span | None = None) -> list[dict[Monomial, Fraction]]:
     """Exact coefficients of each component of f as a polynomial in x.
 
-    Raises ModelError E305 when a component is not a polynomial in x with numeric
+    Raises ModelError E340 when a component is not a polynomial in x with numeric
     coefficients (sin, tanh, division by a state, a free parameter, ...)."""
     bad = []
     out = []
@@ -121,7 +123,7 @@ def polynomial_field(f: sp.Matrix, x: list[sp.Symbol]) -> list[dict[Monomial, Fr
                 NON_POLYNOMIAL,
                 f"SOS Lyapunov synthesis needs polynomial dynamics, but d{x[k]}/dt = {fk} "
                 f"cannot be used: {why}",
-                None,
+                span,
                 hint="use `lyapunov quadratic` or `lyapunov neural` for this subsystem, "
                      "or replace the non-polynomial terms by a polynomial model"))
             continue
@@ -132,7 +134,7 @@ def polynomial_field(f: sp.Matrix, x: list[sp.Symbol]) -> list[dict[Monomial, Fr
                 coeffs[tuple(int(e) for e in m)] = _exact(c)
             except TypeError:
                 bad.append(Diagnostic(NON_POLYNOMIAL, f"d{x[k]}/dt has a non-numeric "
-                                      f"coefficient {c}", None))
+                                      f"coefficient {c}", span))
         out.append(coeffs)
     if bad:
         raise ModelError(bad)
