@@ -1,0 +1,53 @@
+"""`cvnlc recheck CERT`: re-check certificates independently with arb ball arithmetic.
+
+CERT is a ``cvnl.recheck/1`` bundle (see ``cvnl_lang.verify.arb.bundle``). Exit 0 when every
+certificate passes, 2 when any is rejected, 3 when the file is unreadable or malformed.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+from cvnl_lang.diagnostics import Diagnostic, ModelError
+
+HELP = "re-check a certificate independently (arb ball arithmetic)"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("cert", help="certificate bundle (JSON, format cvnl.recheck/1)")
+    parser.add_argument("--json", action="store_true", help="print the per-obligation details as JSON")
+
+
+def _fail(msg: str):
+    raise ModelError([Diagnostic("E402", msg)])
+
+
+def run(args) -> int:
+    from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation, recheck_certificate
+    from cvnl_lang.verify.arb.bundle import bundle_items
+    try:
+        with open(args.cert, encoding="utf-8") as f:
+            data = json.load(f)
+        items = bundle_items(data)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
+        _fail(f"cannot read certificate file {args.cert}: {e}")
+    reports, all_ok = [], True
+    for k, item in enumerate(items):
+        try:
+            ob = deserialize_obligation(item["obligation"])
+            cert = item["certificate"]
+        except (SerialisationError, KeyError, TypeError) as e:
+            _fail(f"item {k} of {args.cert}: {e}")
+        ok, details = recheck_certificate(ob, cert)
+        all_ok &= ok
+        details["ok"] = ok
+        reports.append(details)
+        if not args.json:
+            status = "ok" if ok else "REJECTED"
+            print(f"{ob.id}: {status} ({details['leaves']} leaves)")
+            for msg in details["failures"]:
+                print(f"  - {msg}")
+    if args.json:
+        json.dump(reports, sys.stdout, indent=2)
+        print()
+    return 0 if all_ok else 2

@@ -1,0 +1,44 @@
+"""The re-check bundle file read by ``cvnlc recheck`` (format ``cvnl.recheck/1``)::
+
+    {"format": "cvnl.recheck/1",
+     "items": [{"obligation": <cvnl.obligation/1 dict>, "certificate": <cvnl.bnb/1 dict>}, ...]}
+
+A bare JSON list of such items is accepted too. Written atomically (temp file + os.replace).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+from .serialize import serialize_obligation
+
+FORMAT = "cvnl.recheck/1"
+
+
+def bundle(pairs) -> dict:
+    """pairs: iterable of (Obligation, certificate dict)."""
+    return {"format": FORMAT,
+            "items": [{"obligation": serialize_obligation(ob), "certificate": cert} for ob, cert in pairs]}
+
+
+def write_bundle(path: str, pairs) -> None:
+    data = json.dumps(bundle(pairs))
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def bundle_items(data) -> list:
+    if isinstance(data, list):
+        return data
+    if isinstance(data, dict) and isinstance(data.get("items"), list):
+        return data["items"]
+    raise ValueError("expected a cvnl.recheck/1 object or a list of {obligation, certificate} items")

@@ -1,0 +1,254 @@
+"""Ball-arithmetic (python-flint ``arb``) enclosures of sympy expressions over one box.
+
+Independent of the torch path: it walks the sympy expression itself and uses no code of
+``cvnl_lang.verify.builtin``. For each node it computes a ball enclosure X (plain ball/interval
+arithmetic) and a first-order affine form c + g.u +- r (u_k = x_k - m_k, |u_k| <= h_k, c and g
+exact arb points, r an exact upper bound), with the same rules as the torch path -- mean-value
+forms for functions, products' quadratic terms bounded by the deviations |X_i - c_i| -- and
+reports X intersected with the form's range. Rounding is handled by arb itself.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import flint
+import sympy as sp
+from sympy.core.function import AppliedUndef
+
+arb = flint.arb
+PREC = 106
+NAN = arb.nan()
+
+
+def _q(x: Fraction) -> arb:
+    return arb(flint.fmpq(x.numerator, x.denominator))
+
+
+def _finite(b: arb) -> bool:
+    return b.is_finite()
+
+
+def _from_interval(lo: arb, hi: arb) -> arb:
+    return arb.union(lo, hi)
+
+
+def imul(X: arb, Y: arb) -> arb:
+    """Interval (endpoint) product: tighter than the ball product, which adds r1 r2."""
+    if not (X.is_finite() and Y.is_finite()):
+        return NAN
+    a, b, c, d = X.lower(), X.upper(), Y.lower(), Y.upper()
+    out = a * c
+    for p in (a * d, b * c, b * d):
+        out = out.union(p)
+    return out
+
+
+def imono(X: arb, phi) -> arb:
+    """phi(X) for non-decreasing phi, from the endpoints."""
+    if not X.is_finite():
+        return NAN
+    return phi(X.lower()).union(phi(X.upper()))
+
+
+def ipow(X: arb, n: int) -> arb:
+    if not X.is_finite():
+        return NAN
+    if n % 2:
+        return imono(X, lambda x: x ** n)
+    lo = arb(0) if X.contains(0) else X.abs_lower()
+    return (lo ** n).union(X.abs_upper() ** n)
+
+
+def isech2(X: arb) -> arb:
+    if not X.is_finite():
+        return NAN
+    lo = arb(0) if X.contains(0) else X.abs_lower()
+    return (lo.sech() ** 2).union(X.abs_upper().sech() ** 2)
+
+
+class Form:
+    __slots__ = ("c", "g", "r")
+
+    def __init__(self, c, g, r):
+        self.c, self.g, self.r = c, g, r
+
+
+class BoxEvaluator:
+    """Evaluate sympy expressions over the box given by float bounds ``lo``/``hi`` per variable."""
+
+    def __init__(self, variables, lo, hi, functions):
+        flint.ctx.prec = PREC
+        self.vars = {v: k for k, v in enumerate(variables)}
+        self.n = len(variables)
+        self.lo = [arb(x) for x in lo]
+        self.hi = [arb(x) for x in hi]
+        self.m = [(a + b) / 2 for a, b in zip(self.lo, self.hi)]           # exact at PREC
+        self.h = [((b - a) / 2).abs_upper() for a, b in zip(self.lo, self.hi)]
+        self.functions = functions
+        self.memo: dict = {}
+        self.mlp_memo: dict = {}
+
+    # ---- affine-form helpers -------------------------------------------------------------
+    def normalise(self, c: arb, g: list, r) -> Form:
+        """Move every ball radius into r so that c and g are exact points."""
+        if not (_finite(c) and all(_finite(x) for x in g) and _finite(arb(r))):
+            return Form(arb(0), [arb(0)] * self.n, NAN)
+        extra = arb(c.rad()) + sum((arb(gk.rad()) * hk for gk, hk in zip(g, self.h)), arb(0))
+        return Form(arb(c.mid()), [arb(gk.mid()) for gk in g], (arb(r) + extra).abs_upper())
+
+    def frange(self, f: Form) -> arb:
+        if not _finite(arb(f.r)):
+            return NAN
+        s = sum((gk.abs_upper() * hk for gk, hk in zip(f.g, self.h)), arb(0)) + f.r
+        s = s.abs_upper()
+        return _from_interval(f.c - s, f.c + s)
+
+    def meet(self, X: arb, f: Form) -> arb:
+        J = self.frange(f)
+        if not _finite(X):
+            return J
+        if not _finite(J):
+            return X
+        try:
+            return X.intersection(J)
+        except ValueError:   # disjoint: impossible mathematically; keep the interval enclosure
+            return X
+
+    @staticmethod
+    def dev(f: Form, X: arb):
+        if not _finite(X):
+            return NAN
+        return (X - f.c).abs_upper()
+
+    def f_add(self, a: Form, b: Form) -> Form:
+        return self.normalise(a.c + b.c, [x + y for x, y in zip(a.g, b.g)], arb(a.r) + b.r)
+
+    def f_mul(self, a: Form, Xa, b: Form, Xb) -> Form:
+        r = a.c.abs_upper() * b.r + b.c.abs_upper() * a.r + self.dev(a, Xa) * self.dev(b, Xb)
+        return self.normalise(a.c * b.c, [a.c * y + b.c * x for x, y in zip(a.g, b.g)], r)
+
+    def f_scale(self, a: Form, w: arb) -> Form:
+        return self.normalise(a.c * w, [x * w for x in a.g], arb(a.r) * w.abs_upper())
+
+    def f_unary(self, a: Form, Xa, phi, dphi) -> Form:
+        """Mean-value form around the exact centre c: phi(c) + phi'(hull(Xa, c)) (a - c)."""
+        if not _finite(Xa):
+            return Form(arb(0), [arb(0)] * self.n, NAN)
+        H = arb.union(Xa, a.c)
+        pc, D = phi(a.c), dphi(H)
+        if not (_finite(pc) and _finite(D)):
+            return Form(arb(0), [arb(0)] * self.n, NAN)
+        dm, dr = arb(D.mid()), arb(D.rad())
+        r = dm.abs_upper() * a.r + dr * self.dev(a, Xa)
+        return self.normalise(pc, [dm * x for x in a.g], r)
+
+    # ---- expressions ---------------------------------------------------------------------
+    def eval(self, e: sp.Expr) -> tuple[arb, Form]:
+        if e in self.memo:
+            return self.memo[e]
+        X, f = self._eval(e)
+        X = self.meet(X, f)
+        self.memo[e] = (X, f)
+        return X, f
+
+    def const(self, b: arb):
+        return b, self.normalise(b, [arb(0)] * self.n, arb(0))
+
+    def _eval(self, e):  # noqa: C901
+        if isinstance(e, sp.Symbol):
+            k = self.vars[e]
+            g = [arb(0)] * self.n
+            g[k] = arb(1)
+            return _from_interval(self.lo[k], self.hi[k]), Form(self.m[k], g, arb(0))
+        if isinstance(e, (sp.Integer, sp.Rational, sp.Float)):
+            r = sp.Rational(e) if isinstance(e, sp.Float) else e
+            return self.const(_q(Fraction(int(r.p), int(r.q))))
+        if e is sp.pi:
+            return self.const(arb.pi())
+        if e is sp.E:
+            return self.const(arb(1).exp())
+        if isinstance(e, (sp.Add, sp.Mul)):
+            items = [self.eval(a) for a in e.args]
+            X, f = items[0]
+            for Y, g in items[1:]:
+                if isinstance(e, sp.Add):
+                    X, f = X + Y, self.f_add(f, g)
+                else:
+                    X, f = imul(X, Y), self.f_mul(f, X, g, Y)
+                X = self.meet(X, f)
+            return X, f
+        if isinstance(e, sp.Pow):
+            return self._pow(e)
+        if isinstance(e, sp.tanh):
+            return self._fn(e, lambda x: x.tanh(), isech2, mono=True)
+        if isinstance(e, sp.exp):
+            return self._fn(e, lambda x: x.exp(), lambda x: imono(x, arb.exp), mono=True)
+        if isinstance(e, sp.log):
+            return self._fn(e, lambda x: x.log() if x > 0 else NAN, lambda x: 1 / x if x > 0 else NAN)
+        if isinstance(e, sp.sin):
+            return self._fn(e, lambda x: x.sin(), lambda x: x.cos())
+        if isinstance(e, sp.cos):
+            return self._fn(e, lambda x: x.cos(), lambda x: -x.sin())
+        if isinstance(e, sp.tan):
+            return self._fn(e, lambda x: x.tan(), lambda x: 1 + x.tan() ** 2)
+        if isinstance(e, sp.Abs):
+            X, f = self.eval(e.args[0])
+            if X >= 0:
+                return X, f
+            if X <= 0:
+                return -X, Form(-f.c, [-x for x in f.g], f.r)
+            Y = X.abs_upper()
+            return _from_interval(arb(0), Y), self.normalise(Y / 2, [arb(0)] * self.n, (Y / 2).abs_upper())
+        if isinstance(e, AppliedUndef):
+            st = self._mlp(e)
+            return st["V"]
+        if isinstance(e, sp.Derivative):
+            fn, (wrt, order) = e.expr, e.variable_count[0]
+            if not isinstance(fn, AppliedUndef) or order != 1 or len(e.variable_count) != 1:
+                raise ValueError(f"unsupported derivative {e}")
+            if wrt not in fn.args:
+                return self.const(arb(0))
+            return self._mlp(fn)["grad"][list(fn.args).index(wrt)]
+        raise ValueError(f"unsupported expression {type(e).__name__}: {e}")
+
+    def _fn(self, e, phi, dphi, mono=False):
+        Xa, fa = self.eval(e.args[0])
+        X = (imono(Xa, phi) if mono else phi(Xa)) if _finite(Xa) else NAN
+        return X, self.f_unary(fa, Xa, phi, dphi)
+
+    def _pow(self, e):
+        base, ex = e.base, e.exp
+        Xb, fb = self.eval(base)
+        if isinstance(ex, sp.Integer):
+            n = int(ex)
+            if n == 0:
+                return self.const(arb(1))
+            if n == 1:
+                return Xb, fb
+            if n < 0:
+                k = -n
+                phi = lambda x: 1 / x ** k if not x.contains(0) else NAN  # noqa: E731
+                dphi = lambda x: -k / x ** (k + 1) if not x.contains(0) else NAN  # noqa: E731
+            else:
+                phi = lambda x: x ** n  # noqa: E731
+                dphi = lambda x: n * ipow(x, n - 1)  # noqa: E731
+                return ipow(Xb, n), self.f_unary(fb, Xb, phi, dphi)
+        elif isinstance(ex, sp.Rational):
+            q = _q(Fraction(int(ex.p), int(ex.q)))
+            phi = lambda x: (q * x.log()).exp() if x > 0 else NAN  # noqa: E731
+            dphi = lambda x: q * ((q - 1) * x.log()).exp() if x > 0 else NAN  # noqa: E731
+        else:
+            raise ValueError(f"unsupported power with symbolic exponent: {e}")
+        X = phi(Xb) if _finite(Xb) else NAN
+        return X, self.f_unary(fb, Xb, phi, dphi)
+
+    def _mlp(self, app: AppliedUndef) -> dict:
+        key = app
+        if key in self.mlp_memo:
+            return self.mlp_memo[key]
+        from .mlp import mlp_forms
+        nf = self.functions[type(app).__name__]
+        ins = [self.eval(a) for a in app.args]
+        st = mlp_forms(self, nf, ins)
+        self.mlp_memo[key] = st
+        return st

@@ -1,0 +1,112 @@
+"""Independent re-check of a ``cvnl.bnb/1`` certificate with arb ball arithmetic.
+
+Checks, sharing no evaluation code with the torch verifier:
+  1. the certificate belongs to the obligation (id, variable order) and its root box contains the
+     obligation's exact box (rational comparison);
+  2. the leaves are exactly the leaves of a bisection tree of the root under the documented split
+     rule (replayed here from the root; a missing or extra leaf fails);
+  3. every leaf passes its test in ball arithmetic: "goal" (test 0): the goal's enclosure is
+     <= bound (the certificate's exact rational, which must not exceed the obligation's bound
+     when the obligation has one); "region" (test k >= 1): constraint k-1's enclosure misses
+     [lo, hi].
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import flint
+
+from cvnl_lang.compiler.obligation import Obligation
+
+from .evaluate import BoxEvaluator, _q
+from .serialize import parse_frac
+
+MAX_DEPTH = 400
+
+
+def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
+    scale = [(h - l) if h > l else 1.0 for l, h in zip(root_lo, root_hi)]
+    used = 0
+    stack = [(tuple(root_lo), tuple(root_hi), 0)]
+    while stack:
+        lo, hi, depth = stack.pop()
+        key = tuple(x for pair in zip(lo, hi) for x in pair)
+        if key in leaves:
+            used += 1
+            continue
+        if depth > MAX_DEPTH:
+            return False, f"box {key} is neither a leaf nor split within depth {MAX_DEPTH}"
+        widths = [(h - l) / s for l, h, s in zip(lo, hi, scale)]
+        d = max(range(len(widths)), key=lambda k: widths[k])
+        mid = (lo[d] + hi[d]) * 0.5
+        if not lo[d] < mid < hi[d]:
+            return False, f"box {key} cannot be split and is not a leaf"
+        hi1 = list(hi); hi1[d] = mid
+        lo2 = list(lo); lo2[d] = mid
+        stack.append((tuple(lo2), tuple(hi), depth + 1))
+        stack.append((tuple(lo), tuple(hi1), depth + 1))
+    if used != len(leaves):
+        return False, f"{len(leaves) - used} leaves are not part of the bisection tree"
+    return True, "leaves partition the root box"
+
+
+def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5) -> tuple[bool, dict]:
+    """Re-check ``certificate`` for ``ob``. Returns (ok, details) with details["failures"] listing problems."""
+    details: dict = {"obligation": ob.id, "leaves": 0, "failures": []}
+    fail = details["failures"]
+    try:
+        names = [str(v) for v in ob.variables]
+        if certificate.get("format") != "cvnl.bnb/1":
+            fail.append("unknown certificate format")
+            return False, details
+        if certificate.get("obligation") != ob.id or certificate.get("variables") != names:
+            fail.append("certificate does not belong to this obligation")
+            return False, details
+        root = certificate["root"]
+        for v, (rlo, rhi) in zip(ob.variables, root):
+            blo, bhi = ob.box[v]
+            if not (Fraction(rlo) <= Fraction(blo) and Fraction(bhi) <= Fraction(rhi)):
+                fail.append(f"root box does not contain the box of {v}")
+        bound = parse_frac(certificate.get("bound"))
+        if ob.bound is not None and bound is not None and bound > Fraction(ob.bound):
+            fail.append("certificate bound exceeds the obligation's bound")
+        leaves_raw, tests = certificate["leaves"], certificate["tests"]
+        if len(leaves_raw) != len(tests):
+            fail.append("leaves and tests differ in length")
+            return False, details
+        leaves = {tuple(float(x) for x in box): int(t) for box, t in zip(leaves_raw, tests)}
+        if len(leaves) != len(leaves_raw):
+            fail.append("duplicate leaves")
+        ok_cover, msg = _cover([float(a) for a, _ in root], [float(b) for _, b in root], leaves)
+        details["cover"] = msg
+        if not ok_cover:
+            fail.append(msg)
+        bound_arb = _q(bound) if bound is not None else None
+        n = len(names)
+        for box, t in leaves.items():
+            details["leaves"] += 1
+            lo, hi = list(box[0::2]), list(box[1::2])
+            ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
+            if t == 0:
+                if bound_arb is None:
+                    ok = False
+                else:
+                    X, _ = ev.eval(ob.goal)
+                    ok = X.is_finite() and bool(X <= bound_arb)
+            elif 1 <= t <= len(ob.region):
+                c = ob.region[t - 1]
+                X, _ = ev.eval(c.expr)
+                ok = X.is_finite() and ((c.lo is not None and bool(X < _q(Fraction(c.lo)))) or
+                                        (c.hi is not None and bool(X > _q(Fraction(c.hi)))))
+            else:
+                ok = False
+            if not ok:
+                fail.append(f"leaf {list(box)} fails its test {t}")
+                if len(fail) >= max_failures:
+                    break
+        del n
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        fail.append(f"malformed certificate: {type(e).__name__}: {e}")
+    finally:
+        flint.ctx.prec = 53
+    return (not fail), details

@@ -1,0 +1,180 @@
+"""JSON serialisation of Obligations (format ``cvnl.obligation/1``), rebuilt without any parsing.
+
+Expressions are a DAG: ``{"nodes": [...], "root": k}`` where each node is a list whose first item
+is the operator and whose integer arguments index earlier nodes:
+
+    ["sym", "S1.x1"]            a real symbol
+    ["num", "p/q"]              an exact rational (also for sympy Floats: their exact binary value)
+    ["const", "pi" | "E"]
+    ["add", i, j, ...]  ["mul", i, j, ...]  ["pow", base, exponent]
+    ["fn", "sin"|"cos"|"tan"|"exp"|"log"|"tanh"|"abs", i]
+    ["apply", "V_S1", i, j, ...]            a neural function applied to argument nodes
+    ["deriv", "V_S1", [i, j, ...], k]       d V_S1(args) / d args[k]  (args are symbol nodes)
+
+Deserialisation builds each sympy node with its constructor (``sp.Symbol``, ``sp.Rational(int,
+int)``, ``sp.Add`` ...): no ``sympify``, ``eval`` or sympy parser ever sees the text. Neural
+weights are exact float64 lists (JSON floats round-trip exactly). Rationals (box, bounds) are
+"p/q" strings read with ``int()``.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+from sympy.core.function import AppliedUndef
+
+from cvnl_lang.compiler.obligation import Constraint, NeuralFunction, Obligation
+
+FORMAT = "cvnl.obligation/1"
+_FNS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log, "tanh": sp.tanh,
+        "abs": sp.Abs}
+_FN_NAMES = {v: k for k, v in _FNS.items()}
+
+
+class SerialisationError(ValueError):
+    pass
+
+
+def frac_text(q) -> str | None:
+    if q is None:
+        return None
+    q = Fraction(q)
+    return f"{q.numerator}/{q.denominator}"
+
+
+def parse_frac(text) -> Fraction | None:
+    if text is None:
+        return None
+    if not isinstance(text, str):
+        raise SerialisationError(f"expected a 'p/q' string, got {text!r}")
+    p, sep, q = text.partition("/")
+    try:
+        return Fraction(int(p), int(q) if sep else 1)
+    except (ValueError, ZeroDivisionError) as e:
+        raise SerialisationError(f"bad rational {text!r}") from e
+
+
+def expr_to_json(e: sp.Expr) -> dict:
+    nodes: list = []
+    memo: dict = {}
+
+    def walk(x) -> int:
+        if x in memo:
+            return memo[x]
+        if isinstance(x, sp.Symbol):
+            node = ["sym", x.name]
+        elif isinstance(x, (sp.Integer, sp.Rational, sp.Float)):
+            r = sp.Rational(x) if isinstance(x, sp.Float) else x
+            node = ["num", f"{int(r.p)}/{int(r.q)}"]
+        elif x is sp.pi or x is sp.E:
+            node = ["const", "pi" if x is sp.pi else "E"]
+        elif isinstance(x, sp.Add):
+            node = ["add", *[walk(a) for a in x.args]]
+        elif isinstance(x, sp.Mul):
+            node = ["mul", *[walk(a) for a in x.args]]
+        elif isinstance(x, sp.Pow):
+            node = ["pow", walk(x.base), walk(x.exp)]
+        elif type(x) in _FN_NAMES:
+            node = ["fn", _FN_NAMES[type(x)], walk(x.args[0])]
+        elif isinstance(x, AppliedUndef):
+            node = ["apply", type(x).__name__, *[walk(a) for a in x.args]]
+        elif isinstance(x, sp.Derivative) and isinstance(x.expr, AppliedUndef) and len(x.variable_count) == 1 \
+                and x.variable_count[0][1] == 1 and x.variable_count[0][0] in x.expr.args:
+            fn = x.expr
+            node = ["deriv", type(fn).__name__, [walk(a) for a in fn.args], list(fn.args).index(x.variable_count[0][0])]
+        else:
+            raise SerialisationError(f"cannot serialise {type(x).__name__}: {x}")
+        nodes.append(node)
+        memo[x] = len(nodes) - 1
+        return memo[x]
+
+    root = walk(e)
+    return {"nodes": nodes, "root": root}
+
+
+def expr_from_json(d: dict) -> sp.Expr:
+    try:
+        nodes, root = d["nodes"], d["root"]
+        built: list = []
+        for node in nodes:
+            op = node[0]
+            ref = lambda k: built[_index(k, len(built))]  # noqa: E731
+            if op == "sym":
+                built.append(sp.Symbol(str(node[1]), real=True))
+            elif op == "num":
+                q = parse_frac(node[1])
+                built.append(sp.Rational(q.numerator, q.denominator))
+            elif op == "const":
+                built.append({"pi": sp.pi, "E": sp.E}[node[1]])
+            elif op == "add":
+                built.append(sp.Add(*[ref(k) for k in node[1:]]))
+            elif op == "mul":
+                built.append(sp.Mul(*[ref(k) for k in node[1:]]))
+            elif op == "pow":
+                built.append(sp.Pow(ref(node[1]), ref(node[2])))
+            elif op == "fn":
+                built.append(_FNS[node[1]](ref(node[2])))
+            elif op == "apply":
+                built.append(sp.Function(_name(node[1]))(*[ref(k) for k in node[2:]]))
+            elif op == "deriv":
+                args = [ref(k) for k in node[2]]
+                app = sp.Function(_name(node[1]))(*args)
+                built.append(sp.Derivative(app, args[int(node[3])]))
+            else:
+                raise SerialisationError(f"unknown expression node {op!r}")
+        return built[_index(root, len(built))]
+    except (KeyError, IndexError, TypeError) as e:
+        raise SerialisationError(f"malformed expression: {e}") from e
+
+
+def _index(k, n) -> int:
+    if not isinstance(k, int) or not 0 <= k < n:
+        raise SerialisationError(f"bad node reference {k!r}")
+    return k
+
+
+def _name(s) -> str:
+    if not isinstance(s, str) or not s.replace("_", "").replace(".", "").isalnum():
+        raise SerialisationError(f"bad function name {s!r}")
+    return s
+
+
+def serialize_obligation(ob: Obligation) -> dict:
+    return {
+        "format": FORMAT,
+        "id": ob.id, "kind": ob.kind,
+        "variables": [v.name for v in ob.variables],
+        "box": {v.name: [frac_text(ob.box[v][0]), frac_text(ob.box[v][1])] for v in ob.variables},
+        "region": [{"expr": expr_to_json(c.expr), "lo": frac_text(c.lo), "hi": frac_text(c.hi)} for c in ob.region],
+        "goal": expr_to_json(ob.goal),
+        "bound": frac_text(ob.bound),
+        "functions": {name: {"inputs": [s.name for s in nf.inputs], "activation": nf.activation,
+                             "layers": [{"W": np.asarray(W, dtype=np.float64).tolist(),
+                                         "b": np.asarray(b, dtype=np.float64).reshape(-1).tolist()}
+                                        for W, b in nf.layers]}
+                      for name, nf in ob.functions.items()},
+    }
+
+
+def deserialize_obligation(d: dict) -> Obligation:
+    try:
+        if d.get("format") != FORMAT:
+            raise SerialisationError(f"not a {FORMAT} obligation")
+        syms = {name: sp.Symbol(str(name), real=True) for name in d["variables"]}
+        variables = tuple(syms[n] for n in d["variables"])
+        box = {syms[n]: (parse_frac(d["box"][n][0]), parse_frac(d["box"][n][1])) for n in d["variables"]}
+        region = tuple(Constraint(expr_from_json(c["expr"]), parse_frac(c.get("lo")), parse_frac(c.get("hi")))
+                       for c in d["region"])
+        functions = {}
+        for name, f in d.get("functions", {}).items():
+            layers = tuple((np.array(L["W"], dtype=np.float64), np.array(L["b"], dtype=np.float64))
+                           for L in f["layers"])
+            functions[_name(name)] = NeuralFunction(name, tuple(sp.Symbol(str(s), real=True) for s in f["inputs"]),
+                                                    layers, str(f.get("activation", "tanh")))
+        return Obligation(id=str(d["id"]), kind=str(d["kind"]), variables=variables, box=box, region=region,
+                          goal=expr_from_json(d["goal"]), bound=parse_frac(d.get("bound")), functions=functions)
+    except (KeyError, TypeError, ValueError) as e:
+        if isinstance(e, SerialisationError):
+            raise
+        raise SerialisationError(f"malformed obligation: {e}") from e
