@@ -1,0 +1,64 @@
+"""`cvnlc compile FILE -o DIR [--levels LEVELS.json]`: lower the model and write DIR/ir.json.
+
+The pipeline is: load the model -> write ir.json -> the further emit steps in
+``further_outputs`` (derivations, SMT-LIB files, training scripts: added by later passes).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HELP = "lower a model to IR, derivations, SMT-LIB files and training scripts"
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("file", help="the .net model")
+    parser.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--levels", metavar="LEVELS.json", default=None,
+                        help="fixed levels to check instead of searching (LEVELS.json shape)")
+
+
+def load_levels(path: str, system) -> dict:
+    """Read and validate a LEVELS.json file against the model (E307)."""
+    from cvnl_lang.diagnostics import Diagnostic, ModelError
+    from cvnl_lang.semantics.strategy import validate_levels
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"), parse_float=str, parse_int=str)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ModelError([Diagnostic("E307", f"cannot read levels file {path}: {e}")]) from None
+    names = [s.name for s in system.subsystems]
+    kinds = {n: {ly.kind for ly in system.lyapunov if n in ly.subsystems} for n in names}
+    problems: list[str] = []
+    levels = validate_levels(data, names, kinds, problems)
+    if problems:
+        raise ModelError([Diagnostic("E307", f"levels file {path}: {p}") for p in problems])
+    return levels
+
+
+def further_outputs(ir, out_dir: Path, args) -> None:
+    """=== Extension point: further emit steps (derive, obligations, SMT-LIB, training scripts). ===
+
+    Each step reads ``ir`` (a SystemIR; ``args.levels_data`` holds validated --levels, or None)
+    and writes its files under ``out_dir``, atomically. Empty for now."""
+    return None
+
+
+def run(args) -> int:
+    import dataclasses
+
+    from cvnl_lang.commands.fmt import write_atomically
+    from cvnl_lang.semantics import load_model
+
+    system = load_model(args.file)
+    args.levels_data = load_levels(args.levels, system) if args.levels else None
+    if args.levels_data is not None:
+        system = dataclasses.replace(system, strategy=dataclasses.replace(system.strategy,
+                                                                          levels=args.levels_data))
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_atomically(out_dir / "ir.json", system.dumps())
+    further_outputs(system, out_dir, args)
+    print(f"wrote {out_dir / 'ir.json'}", file=sys.stderr)
+    return 0

@@ -1,0 +1,296 @@
+"""Syntax-tree expressions -> compile-time values or IR expressions, in a scope.
+
+Parameters are substituted here (``mu`` becomes ``Num("1.25")``), indexed names are resolved
+(``S[1].x2`` -> ``Var("S1", "x2")``, ``x[k]`` -> the state ``xk``) and every reference is
+checked; an error is reported to the bag and aborts only the current statement (EvalError).
+"""
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+from cvnl_lang.compiler import ir
+from cvnl_lang.diagnostics import DiagnosticBag, Span
+from cvnl_lang.syntax import ast
+from cvnl_lang.semantics.values import (Const, ListVal, Sym, Value, exact_call, exact_pow, literal_value,
+                                        negate_num_text)
+
+MAX_SUM_TERMS = 10_000
+BUILTIN_CONST_FUNCS = ("len",)
+
+
+class EvalError(Exception):
+    """The current statement has an error (already reported); skip the rest of it."""
+
+
+def indexed_name(base: str, indices: list[int]) -> str:
+    """S[1] -> "S1", S[1][2] -> "S1_2": names safe for files and solvers."""
+    if not indices:
+        return base
+    return base + str(indices[0]) + "".join(f"_{i}" for i in indices[1:])
+
+
+@dataclass
+class Scope:
+    bag: DiagnosticBag
+    values: dict[str, Value] = field(default_factory=dict)        # params and loop variables
+    states: dict[str, str] | None = None                          # own states: name -> subsystem IR name
+    subsystems: dict[str, tuple[str, ...]] | None = None          # network: IR name -> its state names
+    coupling: tuple[str, str] | None = None                       # (target, source) IR names
+    state_params: dict[str, tuple[str, Span | None]] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()                                   # "in instantiation of ..." context
+
+    def child(self, **updates) -> "Scope":
+        s = Scope(self.bag, dict(self.values), self.states, self.subsystems, self.coupling,
+                  dict(self.state_params), self.notes)
+        for k, v in updates.items():
+            setattr(s, k, v)
+        return s
+
+    def error(self, code: str, message: str, span: Span | None, hint: str | None = None,
+              notes: tuple[str, ...] = ()) -> EvalError:
+        self.bag.error(code, message, span, notes=tuple(notes) + self.notes, hint=hint)
+        return EvalError(message)
+
+    def visible_names(self) -> list[str]:
+        names = list(self.values)
+        if self.states:
+            names += list(self.states)
+        if self.subsystems:
+            names += list(self.subsystems)
+        return names
+
+
+def _suggest(name: str, candidates) -> str | None:
+    close = difflib.get_close_matches(name, list(candidates), n=1)
+    return f"did you mean `{close[0]}`?" if close else None
+
+
+def as_int(v: Value, span: Span | None, scope: Scope, what: str = "an index") -> int:
+    if not isinstance(v, Const) or v.value is None or v.value.denominator != 1:
+        raise scope.error("E209", f"{what} must be an integer constant", span)
+    if abs(v.value.numerator) > 10**9:
+        raise scope.error("E209", f"{what} is too large", span)
+    return v.value.numerator
+
+
+def _flatten(e) -> tuple[ast.Name, list] | None:
+    """Name[i][j]... -> (Name, [i, j]); None for anything else."""
+    idx = []
+    while isinstance(e, ast.Index):
+        idx.append(e.index)
+        e = e.base
+    if isinstance(e, ast.Name):
+        return e, list(reversed(idx))
+    return None
+
+
+def resolve_lvalue(lv: ast.LValue, scope: Scope) -> str:
+    """The IR name of a declared (or referenced) lvalue: x -> "x", S[i] -> "S3"."""
+    idx = []
+    for i in lv.indices:
+        n = as_int(evaluate(i, scope), i.span, scope)
+        if n < 0:
+            raise scope.error("E209", "an index in a name must be a non-negative integer", i.span)
+        idx.append(n)
+    return indexed_name(lv.name, idx)
+
+
+def require_const(v: Value, span: Span | None, scope: Scope, what: str) -> Const:
+    if isinstance(v, Const):
+        return v
+    if isinstance(v, ListVal):
+        raise scope.error("E209", f"{what} must be a number, not a list", span)
+    raise scope.error("E209", f"{what} must be a constant (it mentions a state)", span)
+
+
+def _scalar(v: Value, span: Span | None, scope: Scope) -> Const | Sym:
+    if isinstance(v, ListVal):
+        raise scope.error("E209", "a list cannot be used in arithmetic", span,
+                          hint="index it, e.g. mu[i]")
+    return v
+
+
+def evaluate(e, scope: Scope) -> Value:
+    if isinstance(e, ast.Number):
+        v = literal_value(e.text)
+        if v is None:
+            raise scope.error("E209", f"number {e.text} is out of range", e.span)
+        return Const(ir.Num(e.text), v)
+    if isinstance(e, ast.Name):
+        return _name(e, scope)
+    if isinstance(e, ast.Neg):
+        a = _scalar(evaluate(e.arg, scope), e.arg.span, scope)
+        if isinstance(a, Const):
+            if isinstance(a.expr, ir.Num):  # fold the sign into the literal: -0.04 stays exact text
+                return Const(ir.Num(negate_num_text(a.expr.text)), -a.value if a.value is not None else None)
+            return Const(ir.Bin("*", ir.Num("-1"), a.expr), -a.value if a.value is not None else None)
+        # -e is lowered as (-1) * e: one shape for negation, the one sympy uses too
+        return Sym(ir.Bin("*", ir.Num("-1"), a.expr))
+    if isinstance(e, ast.Binary):
+        a = _scalar(evaluate(e.left, scope), e.left.span, scope)
+        b = _scalar(evaluate(e.right, scope), e.right.span, scope)
+        tree = ir.Bin(e.op, a.expr, b.expr)
+        if isinstance(a, Const) and isinstance(b, Const):
+            return Const(tree, _const_bin(e, a.value, b.value, scope))
+        return Sym(tree)
+    if isinstance(e, ast.Power):
+        a = _scalar(evaluate(e.base, scope), e.base.span, scope)
+        b = _scalar(evaluate(e.exponent, scope), e.exponent.span, scope)
+        tree = ir.Pow(a.expr, b.expr)
+        if isinstance(a, Const) and isinstance(b, Const):
+            val = None
+            if a.value is not None and b.value is not None:
+                try:
+                    val = exact_pow(a.value, b.value)
+                except ZeroDivisionError:
+                    raise scope.error("E211", "0 raised to a negative power", e.span) from None
+            return Const(tree, val)
+        return Sym(tree)
+    if isinstance(e, ast.Call):
+        return _call(e, scope)
+    if isinstance(e, ast.Index):
+        return _index(e, scope)
+    if isinstance(e, ast.Member):
+        return _member(e, scope)
+    if isinstance(e, ast.SumOver):
+        return _sum(e, scope)
+    if isinstance(e, ast.ListLiteral):
+        items = []
+        for it in e.items:
+            v = evaluate(it, scope)
+            if isinstance(v, Sym):
+                raise scope.error("E209", "list items must be constants", it.span)
+            items.append(v)
+        return ListVal(tuple(items))
+    if isinstance(e, ast.String):
+        raise scope.error("E209", "a string is not a value here", e.span)
+    raise scope.error("E209", "unsupported expression", getattr(e, "span", None))
+
+
+def _const_bin(e: ast.Binary, a: Fraction | None, b: Fraction | None, scope: Scope) -> Fraction | None:
+    if a is None or b is None:
+        return None
+    if e.op == "/" and b == 0:
+        raise scope.error("E211", "division by zero", e.span)
+    big = max(a.numerator.bit_length(), a.denominator.bit_length(), b.numerator.bit_length(),
+              b.denominator.bit_length())
+    if big > 4096:
+        return None
+    return {"+": a + b, "-": a - b, "*": a * b}.get(e.op) if e.op != "/" else a / b
+
+
+def _name(e: ast.Name, scope: Scope) -> Value:
+    if e.id in scope.values:
+        return scope.values[e.id]
+    if scope.states is not None and e.id in scope.states:
+        return Sym(ir.Var(scope.states[e.id], e.id))
+    if scope.subsystems is not None and (e.id in scope.subsystems or e.id in ("target", "source")):
+        raise scope.error("E209", f"`{e.id}` is a subsystem; name one of its states, e.g. {e.id}.x1", e.span)
+    hint = _suggest(e.id, scope.visible_names())
+    if scope.coupling is not None and hint is None:
+        hint = "states in a coupling are qualified: target.x1, source.x2 or S[1].x1"
+    raise scope.error("E101", f"unknown name `{e.id}`", e.span, hint=hint)
+
+
+def _call(e: ast.Call, scope: Scope) -> Value:
+    if e.fn == "len":
+        if len(e.args) != 1:
+            raise scope.error("E107", "len() takes one argument", e.span)
+        v = evaluate(e.args[0], scope)
+        if not isinstance(v, ListVal):
+            raise scope.error("E209", "len() needs a list", e.args[0].span)
+        return Const(ir.Num(str(len(v.items))), Fraction(len(v.items)))
+    if e.fn == "nonzeros":
+        raise scope.error("E209", "nonzeros(...) can only be iterated over in a for loop", e.span)
+    if e.fn not in ir.FUNCTIONS:
+        raise scope.error("E106", f"unknown function `{e.fn}`", e.span,
+                          hint=_suggest(e.fn, ir.FUNCTIONS) or f"functions: {', '.join(ir.FUNCTIONS)}")
+    if len(e.args) != 1:
+        raise scope.error("E107", f"{e.fn}() takes one argument, got {len(e.args)}", e.span)
+    a = _scalar(evaluate(e.args[0], scope), e.args[0].span, scope)
+    tree = ir.Call(e.fn, (a.expr,))
+    if isinstance(a, Const):
+        val = None
+        if a.value is not None:
+            try:
+                val = exact_call(e.fn, a.value)
+            except ZeroDivisionError as z:
+                raise scope.error("E211", f"{e.fn}() is undefined here: {z}", e.span) from None
+        return Const(tree, val)
+    return Sym(tree)
+
+
+def _index(e: ast.Index, scope: Scope) -> Value:
+    flat = _flatten(e)
+    if flat is not None and flat[0].id not in scope.values:
+        # an indexed family name: a state x[k] of this subsystem, or a subsystem S[i] (needs `.state`)
+        root, idx_exprs = flat
+        name = resolve_lvalue(ast.LValue(root.id, tuple(idx_exprs), root.span), scope)
+        if scope.states is not None and name in scope.states:
+            return Sym(ir.Var(scope.states[name], name))
+        if scope.subsystems is not None and name in scope.subsystems:
+            raise scope.error("E209", f"`{name}` is a subsystem; name one of its states, e.g. {name}.x1", e.span)
+        raise scope.error("E101", f"unknown name `{name}`", e.span, hint=_suggest(name, scope.visible_names()))
+    base = evaluate(e.base, scope)
+    if not isinstance(base, ListVal):
+        raise scope.error("E209", "only lists can be indexed", e.base.span)
+    i = as_int(evaluate(e.index, scope), e.index.span, scope)
+    if not 1 <= i <= len(base.items):
+        raise scope.error("E208", f"index {i} is out of range 1..{len(base.items)}", e.index.span,
+                          hint="indices start at 1")
+    return base.items[i - 1]
+
+
+def _subsystem_of(base, scope: Scope) -> str:
+    flat = _flatten(base)
+    if flat is None:
+        raise scope.error("E209", "`.state` needs a subsystem on its left", base.span)
+    root, idx = flat
+    if scope.coupling is not None and not idx and root.id in ("target", "source"):
+        return scope.coupling[0] if root.id == "target" else scope.coupling[1]
+    name = resolve_lvalue(ast.LValue(root.id, tuple(idx), root.span), scope)
+    if scope.subsystems is None or name not in scope.subsystems:
+        hint = _suggest(name, scope.subsystems or ())
+        raise scope.error("E101", f"unknown subsystem `{name}`", base.span, hint=hint)
+    return name
+
+
+def _member(e: ast.Member, scope: Scope) -> Value:
+    sub = _subsystem_of(e.base, scope)
+    state, span = e.name, e.span
+    if e.name in scope.state_params:
+        state, arg_span = scope.state_params[e.name]
+        span = arg_span or e.span
+    if scope.coupling is not None and sub not in scope.coupling:
+        t, s = scope.coupling
+        raise scope.error("E201", f"coupling {t} <- {s} references a third subsystem {sub}", e.span,
+                          hint=f"a coupling term G_ij may only use states of {t} and {s}")
+    states = scope.subsystems.get(sub, ()) if scope.subsystems else ()
+    if state not in states:
+        raise scope.error("E202", f"subsystem {sub} has no state `{state}`", span,
+                          hint=_suggest(state, states) or f"its states: {', '.join(states)}")
+    return Sym(ir.Var(sub, state))
+
+
+def _sum(e: ast.SumOver, scope: Scope) -> Value:
+    lo = as_int(evaluate(e.lo, scope), e.lo.span, scope, "a sum bound")
+    hi = as_int(evaluate(e.hi, scope), e.hi.span, scope, "a sum bound")
+    if hi - lo + 1 > MAX_SUM_TERMS:
+        raise scope.error("E209", f"sum over more than {MAX_SUM_TERMS} terms", e.span)
+    total: Value | None = None
+    for k in range(lo, hi + 1):
+        inner = scope.child()
+        inner.values[e.var] = Const(ir.Num(str(k)), Fraction(k))
+        term = _scalar(evaluate(e.body, inner), e.body.span, scope)
+        if total is None:
+            total = term
+        else:
+            tree = ir.Bin("+", total.expr, term.expr)
+            if isinstance(total, Const) and isinstance(term, Const):
+                val = (total.value + term.value) if total.value is not None and term.value is not None else None
+                total = Const(tree, val)
+            else:
+                total = Sym(tree)
+    return total if total is not None else Const(ir.Num("0"), Fraction(0))

@@ -1,0 +1,175 @@
+"""Compile-time values and exact arithmetic (Fractions only; no floats, no sympy).
+
+A parameter or loop variable is a :class:`Const`: an IR expression tree of numbers (kept as
+written, so ``mu = 1.25`` lowers to ``Num("1.25")``) together with its exact value when that is a
+rational number (``None`` for e.g. ``sin(1)``). Lists are :class:`ListVal`. Anything that
+mentions a state is a :class:`Sym` (an IR expression).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Union
+
+from cvnl_lang.compiler import ir
+
+# Exponents and literal sizes above these are not evaluated exactly: a fuzzer's `9^9^9` or
+# `1e999999999` must not hang the checker.
+MAX_EXACT_EXPONENT = 64
+MAX_LITERAL_EXPONENT = 400
+MAX_BITS = 4096
+
+
+@dataclass(frozen=True)
+class Const:
+    expr: ir.Expr
+    value: Fraction | None
+
+
+@dataclass(frozen=True)
+class ListVal:
+    items: tuple["Value", ...]
+
+
+@dataclass(frozen=True)
+class Sym:
+    expr: ir.Expr
+
+
+Value = Union[Const, ListVal, Sym]
+
+
+def fraction_text(q: Fraction) -> str:
+    """Exact text of a rational: a terminating decimal when there is one, else ``p/q``."""
+    if q.denominator == 1:
+        return str(q.numerator)
+    d, twos, fives = q.denominator, 0, 0
+    while d % 2 == 0:
+        d //= 2
+        twos += 1
+    while d % 5 == 0:
+        d //= 5
+        fives += 1
+    if d != 1:
+        return f"{q.numerator}/{q.denominator}"
+    digits = max(twos, fives)
+    scaled = abs(q.numerator) * (10 ** digits) // q.denominator
+    sign = "-" if q < 0 else ""
+    s = str(scaled).rjust(digits + 1, "0")
+    return f"{sign}{s[:-digits]}.{s[-digits:]}"
+
+
+def literal_value(text: str) -> Fraction | None:
+    """The exact value of a numeric literal, or None when its exponent is absurdly large."""
+    low = text.lower()
+    if "e" in low:
+        exp = int(low.split("e", 1)[1])
+        if abs(exp) > MAX_LITERAL_EXPONENT:
+            return None
+    return Fraction(text)
+
+
+def value_text(c: Const) -> str:
+    """The text stored in the IR for a parameter: the literal as written when it is one."""
+    if isinstance(c.expr, ir.Num):
+        return c.expr.text
+    if c.value is not None:
+        return fraction_text(c.value)
+    return "?"
+
+
+def negate_num_text(text: str) -> str:
+    return text[1:] if text.startswith("-") else "-" + text
+
+
+def _small(q: Fraction) -> bool:
+    return q.numerator.bit_length() <= MAX_BITS and q.denominator.bit_length() <= MAX_BITS
+
+
+def exact_pow(base: Fraction, exponent: Fraction) -> Fraction | None:
+    """base^exponent when it is rational and cheap to compute, else None."""
+    if exponent.denominator != 1:
+        if base == 0 and exponent > 0:
+            return Fraction(0)
+        if base == 1:
+            return Fraction(1)
+        return None
+    n = exponent.numerator
+    if abs(n) > MAX_EXACT_EXPONENT or not _small(base):
+        return None
+    if base == 0 and n < 0:
+        raise ZeroDivisionError("0 to a negative power")
+    return base ** n
+
+
+def _isqrt_exact(n: int) -> int | None:
+    import math
+    if n < 0:
+        return None
+    r = math.isqrt(n)
+    return r if r * r == n else None
+
+
+def exact_call(fn: str, x: Fraction) -> Fraction | None:
+    """Functions at the points where their value is rational (sin 0 = 0, exp 0 = 1, ...)."""
+    if fn == "abs":
+        return abs(x)
+    if fn in ("sin", "tan", "tanh"):
+        return Fraction(0) if x == 0 else None
+    if fn == "cos":
+        return Fraction(1) if x == 0 else None
+    if fn == "exp":
+        return Fraction(1) if x == 0 else None
+    if fn == "log":
+        if x <= 0:
+            raise ZeroDivisionError("log of a non-positive number")
+        return Fraction(0) if x == 1 else None
+    if fn == "sqrt":
+        if x < 0:
+            raise ZeroDivisionError("sqrt of a negative number")
+        if not _small(x):
+            return None
+        p, q = _isqrt_exact(x.numerator), _isqrt_exact(x.denominator)
+        return Fraction(p, q) if p is not None and q is not None else None
+    return None
+
+
+def eval_at_origin(e: ir.Expr) -> Fraction | None:
+    """The exact value of an IR expression with every state set to 0; None when not rational
+    (or not decidable without a CAS). Raises ZeroDivisionError when undefined there."""
+    if isinstance(e, ir.Num):
+        return literal_value(e.text)
+    if isinstance(e, ir.Var):
+        return Fraction(0)
+    if isinstance(e, ir.Neg):
+        v = eval_at_origin(e.arg)
+        return None if v is None else -v
+    if isinstance(e, ir.Bin):
+        a, b = eval_at_origin(e.left), eval_at_origin(e.right)
+        if e.op == "*" and (a == 0 or b == 0):
+            if (a == 0 and b is not None) or (b == 0 and a is not None) or a == 0 or b == 0:
+                return Fraction(0)
+        if a is None or b is None:
+            return None
+        if not (_small(a) and _small(b)):
+            return None
+        if e.op == "+":
+            return a + b
+        if e.op == "-":
+            return a - b
+        if e.op == "*":
+            return a * b
+        if b == 0:
+            raise ZeroDivisionError("division by zero")
+        return a / b
+    if isinstance(e, ir.Pow):
+        a, b = eval_at_origin(e.base), eval_at_origin(e.exponent)
+        if a is None or b is None:
+            return None
+        return exact_pow(a, b)
+    if isinstance(e, ir.Call):
+        vals = [eval_at_origin(a) for a in e.args]
+        if len(vals) != 1 or vals[0] is None:
+            return None
+        return exact_call(e.fn, vals[0])
+    raise TypeError(e)

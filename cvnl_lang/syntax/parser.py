@@ -1,0 +1,294 @@
+"""Text -> syntax tree. The grammar is cvnl_lang/grammar/cvnl.lark (LALR, positions propagated).
+
+Syntax errors become diagnostics E001 (unexpected character), E002 (unexpected token) and
+E003 (unexpected end of input); they never escape as lark exceptions.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from lark import Lark, Token, Transformer, Tree, v_args
+from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
+
+from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
+from cvnl_lang.syntax import ast
+
+GRAMMAR_PATH = Path(__file__).resolve().parent.parent / "grammar" / "cvnl.lark"
+
+# Readable names for lark's terminal names in "expected ..." messages.
+_KEYWORDS = ("import", "template", "coupling", "state", "in", "der", "param", "network", "subsystem",
+             "lyapunov", "for", "verify", "sum")
+
+
+@lru_cache(maxsize=1)
+def _parser() -> Lark:
+    # cache=True stores the LALR tables in the temp dir: `cvnlc check` stays well under a second.
+    return Lark(GRAMMAR_PATH.read_text(encoding="utf-8"), parser="lalr", lexer="contextual",
+                propagate_positions=True, maybe_placeholders=True, cache=True)
+
+
+def _tok_span(path: str, t: Token) -> Span:
+    return Span(path, t.line, t.column, t.end_line, t.end_column)
+
+
+def _meta_span(path: str, meta) -> Span | None:
+    if getattr(meta, "empty", True):
+        return None
+    return Span(path, meta.line, meta.column, meta.end_line, meta.end_column)
+
+
+@v_args(meta=True)
+class _ToAst(Transformer):
+    """lark tree -> ast nodes; every node gets the span of its source text."""
+
+    def __init__(self, path: str):
+        super().__init__()
+        self.path = path
+
+    def _s(self, meta):
+        return _meta_span(self.path, meta)
+
+    # -- top level
+    def start(self, meta, items):
+        return tuple(i for i in items if i is not None)
+
+    def empty(self, meta, _):
+        return None
+
+    def import_module(self, meta, c):
+        return ast.Import(module=str(c[0]), span=self._s(meta))
+
+    def import_file(self, meta, c):
+        return ast.Import(path=str(c[0])[1:-1], span=self._s(meta))
+
+    def _params(self, c):
+        return tuple(p for p in c if p is not None)
+
+    def template_def(self, meta, c):
+        name, *rest = c
+        params = [p for p in rest if isinstance(p, ast.ParamDecl)]
+        body = tuple(s for s in rest if s is not None and not isinstance(s, ast.ParamDecl))
+        return ast.Template(str(name), tuple(params), body, False, span=self._s(meta))
+
+    def coupling_template_def(self, meta, c):
+        t = self.template_def(meta, c)
+        return ast.Template(t.name, t.params, t.body, True, span=t.span)
+
+    def value_param(self, meta, c):
+        return ast.ParamDecl(str(c[0]), c[1], False, span=self._s(meta))
+
+    def state_param(self, meta, c):
+        return ast.ParamDecl(str(c[0]), None, True, span=self._s(meta))
+
+    # -- body statements
+    def state_decl(self, meta, c):
+        return ast.StateDecl(c[0], c[1], c[2], span=self._s(meta))
+
+    def der_set(self, meta, c):
+        return ast.Der(c[0], "=", c[1], span=self._s(meta))
+
+    def der_add(self, meta, c):
+        return ast.Der(c[0], "+=", c[1], span=self._s(meta))
+
+    def param_stmt(self, meta, c):
+        return ast.Param(str(c[0]), c[1], span=self._s(meta))
+
+    def lvalue(self, meta, c):
+        return ast.LValue(str(c[0]), tuple(c[1:]), span=self._s(meta))
+
+    lvalue_key = lvalue
+
+    def setting_key(self, meta, c):
+        k = c[0]
+        if isinstance(k, Token):
+            return ast.LValue(str(k), (), span=_tok_span(self.path, k))
+        return k
+
+    def for_stmt(self, meta, c):
+        (names, source), *body = c
+        return ast.For(names, source, tuple(s for s in body if s is not None), span=self._s(meta))
+
+    net_for = for_stmt
+
+    def loop_head(self, meta, c):
+        return (c[0], c[1])
+
+    def loop_vars(self, meta, c):
+        return tuple(str(t) for t in c)
+
+    def range_source(self, meta, c):
+        return ast.RangeSource(c[0], c[1], span=self._s(meta))
+
+    def list_source(self, meta, c):
+        return ast.ListSource(c[0], span=self._s(meta))
+
+    # -- network
+    def network_def(self, meta, c):
+        return ast.Network(str(c[0]), tuple(s for s in c[1:] if s is not None), span=self._s(meta))
+
+    def _args(self, c):
+        return tuple(a for a in c if a is not None)
+
+    def subsystem_inst(self, meta, c):
+        return ast.SubsystemInst(c[0], str(c[1]), self._args(c[2:]), span=self._s(meta))
+
+    def subsystem_inline(self, meta, c):
+        return ast.SubsystemInline(c[0], tuple(s for s in c[1:] if s is not None), span=self._s(meta))
+
+    def named_arg(self, meta, c):
+        return ast.Arg(str(c[0]), c[1], span=self._s(meta))
+
+    def positional_arg(self, meta, c):
+        return ast.Arg(None, c[0], span=self._s(meta))
+
+    def coupling_inst(self, meta, c):
+        return ast.CouplingInst(c[0], c[1], str(c[2]), self._args(c[3:]), span=self._s(meta))
+
+    def coupling_inline(self, meta, c):
+        return ast.CouplingInline(c[0], c[1], tuple(d for d in c[2:] if d is not None), span=self._s(meta))
+
+    coupling_block = coupling_inline
+
+    def lyapunov_stmt(self, meta, c):
+        kind, *rest = c
+        settings = rest[-1]
+        targets = tuple(t for t in rest[:-1] if t is not None)
+        return ast.Lyapunov(str(kind), targets, settings, span=self._s(meta))
+
+    def verify_stmt(self, meta, c):
+        return ast.Verify(c[0], span=self._s(meta))
+
+    def settings_block(self, meta, c):
+        return ast.Settings(tuple(e for e in c if e is not None), span=self._s(meta))
+
+    def setting_value(self, meta, c):
+        return ast.SettingValue(str(c[0]), c[1], span=self._s(meta))
+
+    def setting_block(self, meta, c):
+        return ast.SettingBlock(c[0], c[1], span=self._s(meta))
+
+    def string_value(self, meta, c):
+        t = c[0]
+        return ast.String(str(t)[1:-1], span=_tok_span(self.path, t))
+
+    # -- expressions
+    def number(self, meta, c):
+        return ast.Number(str(c[0]), span=self._s(meta))
+
+    def name(self, meta, c):
+        return ast.Name(str(c[0]), span=self._s(meta))
+
+    def call(self, meta, c):
+        return ast.Call(str(c[0]), tuple(a for a in c[1:] if a is not None), span=self._s(meta))
+
+    def sum_over(self, meta, c):
+        return ast.SumOver(str(c[0]), c[1], c[2], c[3], span=self._s(meta))
+
+    def list_literal(self, meta, c):
+        return ast.ListLiteral(tuple(a for a in c if a is not None), span=self._s(meta))
+
+    def neg(self, meta, c):
+        return ast.Neg(c[0], span=self._s(meta))
+
+    def _bin(op):  # noqa: N805  (a factory used in the class body)
+        def f(self, meta, c):
+            return ast.Binary(op, c[0], c[1], span=self._s(meta))
+        return f
+
+    add, sub, mul, div = _bin("+"), _bin("-"), _bin("*"), _bin("/")
+
+    def pow(self, meta, c):
+        return ast.Power(c[0], c[1], span=self._s(meta))
+
+    def index(self, meta, c):
+        return ast.Index(c[0], c[1], span=self._s(meta))
+
+    def member(self, meta, c):
+        return ast.Member(c[0], str(c[1]), span=self._s(meta))
+
+
+def _pattern_text(name: str) -> str:
+    try:
+        term = _parser().get_terminal(name)
+    except KeyError:
+        return name
+    if term.pattern.type == "str":
+        return f"`{term.pattern.value}`"
+    return {"NAME": "a name", "NUMBER": "a number", "STRING": "a string"}.get(name, name.lower())
+
+
+def _expected(names) -> str:
+    shown = sorted({_pattern_text(n) for n in names if not n.startswith("$")})
+    if len(shown) > 8:
+        shown = shown[:8] + ["..."]
+    return ", ".join(shown)
+
+
+def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
+    if isinstance(e, UnexpectedCharacters):
+        ch = text[e.pos_in_stream] if 0 <= e.pos_in_stream < len(text) else "?"
+        hint = None
+        if ch == "'":
+            hint = 'strings use double quotes: "..."'
+        return Diagnostic("E001", f"unexpected character {ch!r}", Span(path, e.line, e.column, e.line, e.column + 1),
+                          hint=hint)
+    if isinstance(e, UnexpectedToken) and e.token.type != "$END":
+        t = e.token
+        what = f"`{t}`" if t.type != "STRING" else "a string"
+        notes = (f"expected {_expected(e.expected)}",) if e.expected else ()
+        hint = None
+        if t.type == "STRING":
+            hint = "strings are only allowed as setting values (e.g. path = \"nets/S1.pt\")"
+        return Diagnostic("E002", f"unexpected {what}", _tok_span(path, t), notes=notes, hint=hint)
+    lines = text.splitlines() or [""]
+    line = len(lines)
+    col = len(lines[-1]) + 1
+    expected = getattr(e, "expected", None) or ()
+    notes = (f"expected {_expected(expected)}",) if expected else ()
+    return Diagnostic("E003", "unexpected end of file", Span(path, line, col, line, col + 1), notes=notes)
+
+
+def parse_text(text: str, path: str = "<string>") -> ast.Module:
+    """Parse one `.net` file; raises ModelError (E0xx) on a syntax error."""
+    try:
+        tree = _parser().parse(text)
+    except UnexpectedInput as e:
+        raise ModelError([syntax_diagnostic(e, path, text)]) from None
+    except (ValueError, IndexError, RecursionError) as e:  # e.g. pathological nesting
+        raise ModelError([Diagnostic("E004", f"input could not be parsed: {type(e).__name__}",
+                                     Span(path, 1, 1, 1, 2))]) from None
+    try:
+        items = _ToAst(path).transform(tree)
+    except (VisitError, RecursionError) as e:
+        raise ModelError([Diagnostic("E004", f"input could not be parsed: {e}", Span(path, 1, 1, 1, 2))]) from None
+    comments = collect_comments(text)
+    blanks = frozenset(i for i, line in enumerate(text.splitlines(), start=1) if not line.strip())
+    return ast.Module(items, path, tuple(comments), blanks)
+
+
+def collect_comments(text: str) -> list[ast.Comment]:
+    """Comments are ignored by the grammar; the formatter re-inserts them by line.
+
+    A '#' inside a string literal is not a comment; strings cannot span lines."""
+    out = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        in_string = False
+        for col, ch in enumerate(line, start=1):
+            if ch == '"':
+                in_string = not in_string
+            elif ch == "#" and not in_string:
+                out.append(ast.Comment(line[col - 1:].rstrip(), lineno, col))
+                break
+    return out
+
+
+def parse_file(path: str | Path) -> ast.Module:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ModelError([Diagnostic("E103", f"file not found: {p}", None)]) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ModelError([Diagnostic("E103", f"cannot read {p}: {e}", None)]) from None
+    return parse_text(text, str(p))
