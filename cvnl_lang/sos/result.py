@@ -59,10 +59,15 @@ class SOSResult:
     def numeric(self) -> NumPoly:
         return {m: float(c) for c, m in self.terms}
 
+    def polynomial_terms(self) -> list[list]:
+        """[[exact coefficient text, [exponent per variable]], ...]: the certificate's
+        "polynomial" terms and the input of compiler.passes.candidates.polynomial_candidate."""
+        return [[decimal_text(c), list(m)] for c, m in self.terms]
+
     def to_json(self) -> dict:
         return {
             "variables": [str(x) for x in self.variables],
-            "terms": [[decimal_text(c), list(m)] for c, m in self.terms],
+            "terms": self.polynomial_terms(),
             "claimed_level": self.claimed_level,
             "shape_level": self.shape_level,
             "time_s": round(self.time_s, 3),
