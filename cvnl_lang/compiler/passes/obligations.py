@@ -35,7 +35,7 @@ def exact(v) -> Fraction:
     if isinstance(v, int):
         return Fraction(v)
     if isinstance(v, float):
-        return Fraction(repr(v))
+        return Fraction(repr(float(v)))
     if isinstance(v, sp.Rational):
         return Fraction(int(v.p), int(v.q))
     return Fraction(str(v))
