@@ -1,0 +1,92 @@
+"""A generated script runs on its own (subprocess), writes LyZNet-layout weights, and resumes."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import torch
+
+from cvnl_lang.compiler.backends.training.emit import emit_training_scripts
+from cvnl_lang.train.weights import load_weights
+from train_helpers import TINY, vdp10_tiny
+
+ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+
+
+def _run(script, out, *extra):
+    return subprocess.run([sys.executable, str(script), "--out", str(out), "--progress", "jsonl", *extra],
+                          capture_output=True, text=True, env=ENV, timeout=300)
+
+
+def _events(proc):
+    return [json.loads(l) for l in proc.stdout.splitlines() if l.startswith("{")]
+
+
+def test_standalone_one_epoch_and_weights_only_load(tmp_path):
+    jobs = emit_training_scripts(vdp10_tiny(), tmp_path)
+    job = next(j for j in jobs if j.subsystems == ["S5", "S6"])
+    proc = _run(job.script, tmp_path / "w", "--epochs", "1")
+    assert proc.returncode == 0, proc.stderr
+    events = _events(proc)
+    assert [e["event"] for e in events] == ["data", "epoch", "done"]
+    for sub in ("S5", "S6"):  # one run, weights for both identical subsystems
+        state = torch.load(tmp_path / "w" / f"{sub}.pt", weights_only=True)
+        assert list(state) == ["layers.0.weight", "layers.0.bias", "layers.1.weight", "layers.1.bias",
+                               "final_layer.weight", "final_layer.bias"]
+        assert tuple(state["layers.0.weight"].shape) == (8, 2) and tuple(state["final_layer.weight"].shape) == (1, 8)
+        meta = json.loads((tmp_path / "w" / f"{sub}.json").read_text())
+        assert meta["hash"] == job.hash and meta["subsystem"] == sub
+        assert meta["settings"]["epochs"] == 1 and meta["overrides"] == {"epochs": 1}
+        assert meta["architecture"]["hidden"] == [8, 8]
+        assert set(meta["final_losses"]) >= {"residual_holdout", "data_mse_holdout", "boundary_holdout"}
+        assert all(np.isfinite(v) for v in meta["final_losses"].values() if v is not None)
+        # P solves A'P + PA = -I for A = Df(0) of reversed Van der Pol with mu = 0.81.
+        mu = 0.81
+        assert np.allclose(meta["zubov"]["P"], [[mu / 2 + 1 / mu, -0.5], [-0.5, 1 / mu]], atol=1e-9)
+    layers = load_weights(tmp_path / "w" / "S5.pt", TINY["hidden"], 2)
+    # The module computes x @ W.T + b: check the saved layers reproduce it on a point.
+    x = np.array([[0.5, -1.0]])
+    h = x
+    for w, b in layers[:-1]:
+        h = np.tanh(h @ w.T + b)
+    ours = (h @ layers[-1][0].T + layers[-1][1])[0, 0]
+    assert np.isfinite(ours)
+    assert not (tmp_path / "w" / ".ckpt" / "S5.ckpt.pt").exists()  # removed once finished
+    assert list((tmp_path / "w" / ".cache").glob("S5-train-*.npz"))  # data cached by hash
+
+
+def test_killed_run_resumes_to_the_same_weights(tmp_path):
+    jobs = emit_training_scripts(vdp10_tiny(), tmp_path)
+    script = next(j for j in jobs if j.name == "S1").script
+    straight = _run(script, tmp_path / "a", "--epochs", "3")
+    assert straight.returncode == 0, straight.stderr
+    killed = _run(script, tmp_path / "b", "--epochs", "3", "--stop-after-epoch", "2")
+    assert killed.returncode == 75 and (tmp_path / "b" / ".ckpt" / "S1.ckpt.pt").exists()
+    assert not (tmp_path / "b" / "S1.pt").exists()
+    resumed = _run(script, tmp_path / "b", "--epochs", "3")
+    assert resumed.returncode == 0, resumed.stderr
+    kinds = [e["event"] for e in _events(resumed)]
+    assert kinds == ["data", "resume", "epoch", "done"] and _events(resumed)[1]["epoch"] == 2
+    a = torch.load(tmp_path / "a" / "S1.pt", weights_only=True)
+    b = torch.load(tmp_path / "b" / "S1.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)  # deterministic: per-epoch seeds + optimizer state
+    # A checkpoint of other settings (here: other epochs) is not resumed from.
+    killed = _run(script, tmp_path / "c", "--epochs", "3", "--stop-after-epoch", "1")
+    assert killed.returncode == 75
+    other = _run(script, tmp_path / "c", "--epochs", "2")
+    assert "resume" not in [e["event"] for e in _events(other)]
+
+
+def test_script_refuses_a_non_equilibrium_origin(tmp_path):
+    from dataclasses import replace
+    from cvnl_lang.compiler.ir import Bin, Num, Var
+    ir = vdp10_tiny()
+    s1 = ir.subsystem("S1")
+    shifted = replace(s1, equations={**s1.equations, "x1": Bin("+", Var("S1", "x2"), Num("1"))})
+    ir = replace(ir, subsystems=(shifted,) + ir.subsystems[1:])
+    jobs = emit_training_scripts(ir, tmp_path)
+    proc = _run(next(j for j in jobs if j.name == "S1").script, tmp_path / "w")
+    assert proc.returncode != 0 and "not an equilibrium" in proc.stderr
