@@ -38,10 +38,9 @@ def _mag(c, g, h):
 
 
 def a_range(a: Aff, h) -> tuple[torch.Tensor, torch.Tensor]:
-    s = up_sum((a.g.abs() * h).sum(-1) + a.r, a.g.shape[-1] + 1)
-    lo, hi = dn(a.c - s), up(a.c + s)
-    bad = ~torch.isfinite(s) | ~torch.isfinite(a.c)
-    return torch.where(bad, -INF, lo), torch.where(bad, INF, hi)
+    # c is finite (``_fix``); a NaN or infinite radius gives the whole line
+    s = torch.nan_to_num(up_sum((a.g.abs() * h).sum(-1) + a.r, a.g.shape[-1] + 1), nan=INF)
+    return dn(a.c - s), up(a.c + s)
 
 
 def intersect(i, j):
@@ -57,7 +56,7 @@ def deviation(a: Aff, X) -> torch.Tensor:
 
 
 def _fix(c, g, r):
-    bad = ~torch.isfinite(c) | ~torch.isfinite(r) | ~torch.isfinite(g).all(-1)
+    bad = ~torch.isfinite(c + r + g.sum(-1))   # any NaN or inf among c, r, g
     if bool(bad.any()):
         c = torch.where(bad, 0.0, c)
         g = torch.where(bad.unsqueeze(-1), 0.0, g)
@@ -176,6 +175,19 @@ def a_func(op: str, a: Aff, Xa, h, n: int | None = None) -> Aff:
     return a_unary(a, Xa, vc[0], vc[1], d[0], d[1], h)
 
 
+def a_tanh_sech2(z: Aff, Xz, h) -> tuple[Aff, Aff]:
+    """Mean-value forms of tanh(z) and sech^2(z) sharing the tanh evaluations."""
+    Hx = hull_with_center(z, Xz)
+    tc = iv.i_tanh((z.c, z.c))
+    tH = iv.i_tanh(Hx)
+    sc = iv.i_sech2_from_tanh(tc)
+    sH = iv.i_sech2_from_tanh(tH)
+    p = iv.i_mul(tH, sH)
+    t = a_unary(z, Xz, tc[0], tc[1], sH[0], sH[1], h)
+    s = a_unary(z, Xz, sc[0], sc[1], dn(-2.0 * p[1]), up(-2.0 * p[0]), h)
+    return t, s
+
+
 def a_mlp(layers, x: Aff, st: dict, h) -> dict:
     """Affine forward/backward pass of a tanh MLP, intersecting with the interval states ``st``."""
     hidden, (WL, bL) = layers[:-1], layers[-1]
@@ -185,8 +197,7 @@ def a_mlp(layers, x: Aff, st: dict, h) -> dict:
     for k, (W, b) in enumerate(hidden):
         z = a_linear(W, b, a, hv)
         Xz = intersect(st["z"][k], a_range(z, hv))
-        t = a_func("tanh", z, Xz, hv)
-        s = a_func("sech2", z, Xz, hv)
+        t, s = a_tanh_sech2(z, Xz, hv)
         out["s"].append(s)
         out["Xs"].append(intersect(st["s"][k], a_range(s, hv)))
         a = t

@@ -44,7 +44,7 @@ def lib_up(x: torch.Tensor) -> torch.Tensor:
 
 def sanitize(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """NaN bounds (inf - inf, 0 * inf, domain errors) become the whole line: never a proof."""
-    bad = torch.isnan(lo) | torch.isnan(hi)
+    bad = torch.isnan(lo + hi)    # NaN if either is NaN (or [-inf, inf], mapped to itself)
     if bool(bad.any()):
         lo = torch.where(bad, -INF, lo)
         hi = torch.where(bad, INF, hi)
@@ -54,8 +54,8 @@ def sanitize(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Te
 def mid_rad(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """A float midpoint m and radius r with [lo, hi] inside [m - r, m + r] (r rounded up)."""
     m = lo * 0.5 + hi * 0.5
-    fin = torch.isfinite(m)
-    m = torch.where(fin, m, torch.zeros_like(m))
+    # m is finite iff lo and hi are (no overflow: halves are added); otherwise centre 0 and
+    # radius inf (hi - 0 or 0 - lo is infinite); NaN inputs give a NaN radius, never a proof
+    m = torch.where(torch.isfinite(m), m, 0.0)
     r = up(torch.maximum(up(hi - m), up(m - lo)))
-    r = torch.where(fin & torch.isfinite(lo) & torch.isfinite(hi), r, INF)
     return m, r

@@ -23,6 +23,7 @@ class VerifierOptions:
     chunk: int = 8192                # boxes per torch batch
     threads: int = 1                 # torch.set_num_threads; 2 threads were 20x slower on these VMs
     certificate: bool = True         # collect the leaf boxes
+    probes: int = 256                # box centres tried as counterexamples per batch (prove)
 
 
 @dataclass
@@ -104,7 +105,10 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
             leaf_test.append(torch.where(closed_goal[closed], 0, miss[closed]))
         lo, hi = lo[~closed], hi[~closed]
         if lo.shape[0]:
-            centres = (lo + hi) * 0.5
+            # try the centres of the boxes most likely to hold a violation (largest upper bound)
+            ghi = goal[1][~closed]
+            probe = torch.topk(torch.nan_to_num(ghi, nan=float("inf")), min(opt.probes, ghi.shape[0])).indices
+            centres = ((lo + hi) * 0.5)[probe]
             gv, feas = ev.point_values(centres)
             bad = feas & (gv[0] > ev.bound_up)
             if bad.any():
