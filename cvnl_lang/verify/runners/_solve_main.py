@@ -40,6 +40,9 @@ def _z3(path: str, timeout_ms: int) -> None:
         print(f"reason: {s.reason_unknown()}")
 
 
+_TRANSCENDENTAL = ("exp", "sin", "cos", "cvnl_tanh", "log", "tan")
+
+
 def _cvc5(path: str, timeout_ms: int) -> None:
     import cvc5
 
@@ -47,6 +50,12 @@ def _cvc5(path: str, timeout_ms: int) -> None:
     s = cvc5.Solver(tm)
     s.setOption("tlimit-per", str(timeout_ms))
     s.setOption("produce-models", "true")
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    if not any(f"({fn} " in text for fn in _TRANSCENDENTAL):
+        # cylindrical algebraic coverings: complete for polynomial real arithmetic (cvc5's default
+        # incremental linearisation often times out on small polynomial problems); not for exp/sin
+        s.setOption("nl-cov", "true")
     sm = cvc5.SymbolManager(tm)
     p = cvc5.InputParser(s, sm)
     p.setFileInput(cvc5.InputLanguage.SMT_LIB_2_6, path)
