@@ -10,7 +10,7 @@ from pathlib import Path
 
 from cvnl_lang.diagnostics import DiagnosticBag, ModelError
 from cvnl_lang.syntax import ast
-from cvnl_lang.syntax.parser import parse_file
+from cvnl_lang.syntax.parser import parse_file, parse_text
 
 STDLIB_DIR = Path(__file__).resolve().parent.parent / "stdlib"
 
@@ -32,6 +32,25 @@ class LoadedModel:
     modules: dict[str, ast.Module] = field(default_factory=dict)  # resolved path -> syntax tree
 
 
+_PARSED: dict[tuple[str, str], tuple[str, ast.Module]] = {}
+
+
+def _parse_cached(path: Path, key: str) -> ast.Module:
+    """Files are parsed once per process for the same text (the stdlib, in tests and editors)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError, ValueError):
+        return parse_file(path)  # reports the problem as a diagnostic
+    hit = _PARSED.get((key, str(path)))
+    if hit is not None and hit[0] == text:
+        return hit[1]
+    mod = parse_text(text, str(path))
+    if len(_PARSED) > 64:
+        _PARSED.clear()
+    _PARSED[(key, str(path))] = (text, mod)
+    return mod
+
+
 class _Loader:
     def __init__(self, bag: DiagnosticBag):
         self.bag = bag
@@ -48,7 +67,7 @@ class _Loader:
         if key in self.failed:
             return None
         try:
-            mod = parse_file(path)
+            mod = _parse_cached(path, key)
         except ModelError as e:
             self.bag.items.extend(e.diagnostics)
             self.failed.add(key)

@@ -246,10 +246,13 @@ def bind_arguments(tpl: ast.Template, args: tuple[ast.Arg, ...], caller: Scope, 
                 given[pname] = (a, evaluate(a.value, caller))
         except EvalError:
             ok = False
+            given[pname] = (a, None)  # reported already; not "missing" too
     values: dict[str, Value] = {}
     for p in params:
         if p.name in given:
             a, v = given[p.name]
+            if v is None:
+                continue
             if p.is_state:
                 inner.state_params[p.name] = (v, a.value.span)
             else:

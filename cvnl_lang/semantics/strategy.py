@@ -22,6 +22,11 @@ KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value"
         **{k: ("block" if v == "block" else "value") for k, v in OPTION_KEYS.items()}}
 
 
+def _int_or_text(t: str):
+    """Whole numbers as written stay ints in options (timeout = 600 -> 600), others exact text."""
+    return int(t) if t.lstrip("-").isdigit() else t
+
+
 def _step_text(v, scope: Scope) -> tuple[str, Span | None]:
     if isinstance(v, ast.Name) and v.id == "local":
         return "local", v.span
@@ -77,7 +82,7 @@ def lower_verify(spec: ast.Verify | None, scope: Scope, ir_subsystems: list[str]
             continue
         e = es[key]
         val = attempt(lambda e=e, kind=kind: (
-            S.number(e, scope, positive=True) if kind == "number" else
+            _int_or_text(S.number(e, scope, positive=True)) if kind == "number" else
             S.integer(e, scope, minimum=1) if kind == "int" else
             S.name(e, scope, LEVEL_SEARCH) if kind == "name" else S.generic(e, scope)))
         if val is not None:

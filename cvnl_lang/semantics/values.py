@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 from typing import Union
 
 from cvnl_lang.compiler import ir
@@ -59,6 +60,7 @@ def fraction_text(q: Fraction) -> str:
     return f"{sign}{s[:-digits]}.{s[-digits:]}"
 
 
+@lru_cache(maxsize=4096)
 def literal_value(text: str) -> Fraction | None:
     """The exact value of a numeric literal, or None when its exponent is absurdly large."""
     low = text.lower()

@@ -8,8 +8,8 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from lark import Lark, Token, Transformer, Tree, v_args
-from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput, UnexpectedToken, VisitError
+from lark import Lark, Token, Transformer
+from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
 from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
 from cvnl_lang.syntax import ast
@@ -21,11 +21,67 @@ _KEYWORDS = ("import", "template", "coupling", "state", "in", "der", "param", "n
              "lyapunov", "for", "verify", "sum")
 
 
+_KEPT_TOKENS = ("NAME", "NUMBER", "STRING")
+
+
+class _Meta:
+    """Start and end of a rule's source text, from its first and last child.
+
+    The parser builds the syntax tree while parsing (lark's embedded transformer), which is about
+    twice as fast as building a lark tree and transforming it; every token is kept so that a rule's
+    span starts at its keyword, and punctuation is dropped here."""
+
+    __slots__ = ("line", "column", "end_line", "end_column", "empty")
+
+    def __init__(self, children):
+        first = last = None
+        for c in children:
+            sp = _child_pos(c)
+            if sp is not None:
+                if first is None:
+                    first = sp
+                last = sp
+        self.empty = first is None
+        if first is not None:
+            self.line, self.column = first[0], first[1]
+            self.end_line, self.end_column = last[2], last[3]
+
+
+def _child_pos(c):
+    if isinstance(c, Token):
+        return (c.line, c.column, c.end_line, c.end_column)
+    sp = getattr(c, "span", None)
+    if sp is not None:
+        return (sp.line, sp.col, sp.end_line, sp.end_col)
+    if isinstance(c, tuple):  # loop heads and top-level item lists
+        inner = [x for x in (_child_pos(y) for y in c) if x is not None]
+        if inner:
+            return (inner[0][0], inner[0][1], inner[-1][2], inner[-1][3])
+    return None
+
+
+def _with_meta(method):
+    def wrapped(self, children):
+        meta = _Meta(children)
+        kept = [c for c in children if not (isinstance(c, Token) and c.type not in _KEPT_TOKENS)]
+        return method(self, meta, kept)
+    wrapped.__name__ = method.__name__
+    return wrapped
+
+
+class _SpanTransformer(Transformer):
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        for name, fn in list(vars(cls).items()):
+            if not name.startswith("_") and callable(fn):
+                setattr(cls, name, _with_meta(fn))
+
+
 @lru_cache(maxsize=1)
 def _parser() -> Lark:
     # cache=True stores the LALR tables in the temp dir: `cvnlc check` stays well under a second.
     return Lark(GRAMMAR_PATH.read_text(encoding="utf-8"), parser="lalr", lexer="contextual",
-                propagate_positions=True, maybe_placeholders=True, cache=True)
+                keep_all_tokens=True, maybe_placeholders=True, transformer=_ACTIVE, cache=True)
 
 
 def _tok_span(path: str, t: Token) -> Span:
@@ -38,11 +94,10 @@ def _meta_span(path: str, meta) -> Span | None:
     return Span(path, meta.line, meta.column, meta.end_line, meta.end_column)
 
 
-@v_args(meta=True)
-class _ToAst(Transformer):
+class _ToAst(_SpanTransformer):
     """lark tree -> ast nodes; every node gets the span of its source text."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str = "<string>"):
         super().__init__()
         self.path = path
 
@@ -56,6 +111,9 @@ class _ToAst(Transformer):
     def empty(self, meta, _):
         return None
 
+    def atom(self, meta, c):  # "(" expr ")": parentheses are not nodes
+        return c[0]
+
     def import_module(self, meta, c):
         return ast.Import(module=str(c[0]), span=self._s(meta))
 
@@ -65,15 +123,17 @@ class _ToAst(Transformer):
     def _params(self, c):
         return tuple(p for p in c if p is not None)
 
-    def template_def(self, meta, c):
+    def _template(self, meta, c, is_coupling: bool):
         name, *rest = c
         params = [p for p in rest if isinstance(p, ast.ParamDecl)]
         body = tuple(s for s in rest if s is not None and not isinstance(s, ast.ParamDecl))
-        return ast.Template(str(name), tuple(params), body, False, span=self._s(meta))
+        return ast.Template(str(name), tuple(params), body, is_coupling, span=self._s(meta))
+
+    def template_def(self, meta, c):
+        return self._template(meta, c, False)
 
     def coupling_template_def(self, meta, c):
-        t = self.template_def(meta, c)
-        return ast.Template(t.name, t.params, t.body, True, span=t.span)
+        return self._template(meta, c, True)
 
     def value_param(self, meta, c):
         return ast.ParamDecl(str(c[0]), c[1], False, span=self._s(meta))
@@ -208,6 +268,9 @@ class _ToAst(Transformer):
         return ast.Member(c[0], str(c[1]), span=self._s(meta))
 
 
+_ACTIVE = _ToAst()
+
+
 def _pattern_text(name: str) -> str:
     try:
         term = _parser().get_terminal(name)
@@ -235,7 +298,7 @@ def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
                           hint=hint)
     if isinstance(e, UnexpectedToken) and e.token.type != "$END":
         t = e.token
-        what = f"`{t}`" if t.type != "STRING" else "a string"
+        what = f"`{t}`" if t.type != "STRING" else "string"
         notes = (f"expected {_expected(e.expected)}",) if e.expected else ()
         hint = None
         if t.type == "STRING":
@@ -251,17 +314,15 @@ def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
 
 def parse_text(text: str, path: str = "<string>") -> ast.Module:
     """Parse one `.net` file; raises ModelError (E0xx) on a syntax error."""
+    parser = _parser()
+    _ACTIVE.path = path  # the embedded transformer stamps spans with this path
     try:
-        tree = _parser().parse(text)
+        items = parser.parse(text)
     except UnexpectedInput as e:
         raise ModelError([syntax_diagnostic(e, path, text)]) from None
     except (ValueError, IndexError, RecursionError) as e:  # e.g. pathological nesting
         raise ModelError([Diagnostic("E004", f"input could not be parsed: {type(e).__name__}",
                                      Span(path, 1, 1, 1, 2))]) from None
-    try:
-        items = _ToAst(path).transform(tree)
-    except (VisitError, RecursionError) as e:
-        raise ModelError([Diagnostic("E004", f"input could not be parsed: {e}", Span(path, 1, 1, 1, 2))]) from None
     comments = collect_comments(text)
     blanks = frozenset(i for i, line in enumerate(text.splitlines(), start=1) if not line.strip())
     return ast.Module(items, path, tuple(comments), blanks)
