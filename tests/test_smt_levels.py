@@ -127,6 +127,26 @@ def test_finished_run_record_gives_every_kind(vdp, tmp_path):
         by_kind.setdefault(p.name.split(".")[0], []).append(p)
     assert len(by_kind["local"]) == 10 and len(by_kind["local_gain"]) == 19
     assert len(by_kind["gain"]) == 19 and len(by_kind["reach"]) == 10 and len(by_kind["reach_direct"]) == 10
-    assert len(by_kind["box"]) == 40
+    assert len(by_kind["box"]) == 80  # local stage and reach step: 4 faces per subsystem each
     assert (tmp_path / "local" / "z3" / "local_gain.S1.S9.smt2").is_file()
     assert (tmp_path / "quadratic_1" / "z3" / "gain.S1.S9.smt2").is_file()
+
+
+def test_compile_outputs_on_the_parsed_example(tmp_path):
+    """The real front end's IR for examples/vdp10/vdp10_d3.net gives the same files as the hand-built fixture."""
+    from pathlib import Path
+
+    from cvnl_lang.compiler.backends.smtlib.levels import compile_outputs
+    example = Path(__file__).resolve().parents[1] / "examples" / "vdp10" / "vdp10_d3.net"
+    try:
+        from cvnl_lang.semantics import load_model
+        ir = load_model(str(example))
+    except (ImportError, OSError) as e:
+        pytest.skip(f"front end not available: {e}")
+    paths = compile_outputs(ir, tmp_path / "real", LEVELS, with_source=False)
+    assert (tmp_path / "real" / "derivation.json") in paths
+    fixture_paths = compile_outputs(vdp10(3), tmp_path / "fixture", LEVELS, with_source=False)
+    assert len(paths) == len(fixture_paths) == 1 + 3 * 60
+    for p in fixture_paths[1:]:
+        rel = p.relative_to(tmp_path / "fixture")
+        assert (tmp_path / "real" / rel).read_bytes() == p.read_bytes(), rel

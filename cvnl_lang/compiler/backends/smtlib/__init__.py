@@ -5,8 +5,8 @@ Public API: ``obligation_to_smt(ob, dialect)``, ``emit_obligations(obs, out_dir,
 (``cvnlc emit-smt``)."""
 from cvnl_lang.compiler.backends.smtlib.dialects import DIALECTS
 from cvnl_lang.compiler.backends.smtlib.emit import emit_obligations, obligation_to_smt
-from cvnl_lang.compiler.backends.smtlib.levels import (emit_for_levels, emit_for_run, obligations_for_levels,
+from cvnl_lang.compiler.backends.smtlib.levels import (compile_outputs, emit_for_levels, emit_for_run, obligations_for_levels,
                                                        obligations_for_run)
 
-__all__ = ["DIALECTS", "obligation_to_smt", "emit_obligations", "emit_for_levels", "emit_for_run",
+__all__ = ["DIALECTS", "compile_outputs", "obligation_to_smt", "emit_obligations", "emit_for_levels", "emit_for_run",
            "obligations_for_levels", "obligations_for_run"]

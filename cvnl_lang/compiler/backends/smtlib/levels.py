@@ -12,12 +12,13 @@ giving, per subsystem: ``local.<S>`` (isolated form 2||P Dg||_F <= lambda_min(Q)
 A finished verification (``emit_for_run``) is a record of every constant it certified::
 
     {"eps": "1e-4",                                     # optional, default strategy.margin
+     "isolated": {...LEVELS.json shape...},              # optional: the isolated certificates
      "local": {"levels": {"S1": c1, ...}, "r": {"S1": r11, "S1.S9": r19, ...}},
      "quadratic": [{"c": {...}, "v": {...}, "gains": {"S1.S9": g19, ...}}, ...],    # reach steps, in order
      "neural_incl": {"S1": [c1_V, c2_P], ...},
      "neural": [{"c": {...}, "v": {...}, "gains": {...}}, ...]}
 
-written as ``out_dir/<stage>/<dialect>/<id>.smt2`` with stages ``local``, ``quadratic_1``, ..., ``neural_incl``,
+written as ``out_dir/<stage>/<dialect>/<id>.smt2`` with stages ``isolated``, ``local``, ``quadratic_1``, ..., ``neural_incl``,
 ``neural_1``, ...; a reach step gives ``gain.<T>.<S>`` (ineq4), ``reach.<S>`` (ineq5) and ``reach_direct.<S>``
 (ineq3) for every subsystem, plus ``box``/``nonempty`` at its outer level v.
 """
@@ -93,16 +94,20 @@ def obligations_for_levels(ir: SystemIR, der, levels: Mapping, neural: Mapping[s
             if key not in ("quadratic", "neural"):
                 bag.error(E_LEVELS, f"levels of {name}: unknown candidate kind {key!r} (quadratic, neural)", span)
         quad = entry.get("quadratic") or {}
+        q = quadratic_candidate(der, name)
+        outer = None  # the largest quadratic level: its box faces keep every smaller sublevel set inside too
         if "local" in quad:
             c = _num(quad["local"], f"{name}.quadratic.local", bag, span)
             if c is not None:
                 obs.append(O.local_isolated(ir, der, name, c, margin))
+                outer = c
         if "roa" in quad:
             band = _band(quad["roa"], f"{name}.quadratic.roa", bag, span)
             if band is not None:
-                q = quadratic_candidate(der, name)
                 obs.append(O.roa(ir, der, q, band[0], band[1], margin))
-                obs.extend(O.box(ir, der, q, band[1]))
+                outer = band[1] if outer is None else max(outer, band[1])
+        if outer is not None:
+            obs.extend(O.box(ir, der, q, outer))
         nent = entry.get("neural") or {}
         if "roa" in nent:
             band = _band(nent["roa"], f"{name}.neural.roa", bag, span)
@@ -158,11 +163,15 @@ def obligations_for_run(ir: SystemIR, der, record: Mapping, neural: Mapping[str,
     names = [s.name for s in ir.subsystems]
     quad = {n: quadratic_candidate(der, n) for n in names}
     stages: dict[str, list[Obligation]] = {}
+    if record.get("isolated"):
+        stages["isolated"] = obligations_for_levels(ir, der, record["isolated"], neural)[0]
     loc = record.get("local")
     if loc:
         lv, r = loc["levels"], loc.get("r", {})
         obs = [O.local(ir, der, n, lv[n], r.get(n)) for n in names]
         obs += [O.local_gain(ir, der, t, s, lv[t], lv[s], r.get(f"{t}.{s}")) for (t, s) in sorted(der.couplings)]
+        for n in names:  # Prop. 1 needs all of P_i(c_i) where the dynamics were checked: inside the box
+            obs += O.box(ir, der, quad[n], lv[n])
         stages["local"] = [o for o in obs if not o.is_query]
     for k, step in enumerate(record.get("quadratic", []), start=1):
         stages[f"quadratic_{k}"] = _reach_step(ir, der, quad, step, eps)
@@ -184,4 +193,23 @@ def emit_for_run(ir: SystemIR, der, record: Mapping, out_dir, *, neural: Mapping
     paths: list[Path] = []
     for stage, obs in obligations_for_run(ir, der, record, neural).items():
         paths += emit_obligations(obs, Path(out_dir) / stage, dialects, with_source=with_source)
+    return paths
+
+
+def compile_outputs(ir: SystemIR, out_dir, levels: Mapping | None = None, *,
+                    neural: Mapping[str, Candidate] | None = None, with_source: bool = True) -> list[Path]:
+    """The part of ``cvnlc compile -o DIR [--levels L]`` owned by this back end: ``DIR/derivation.json`` (exact
+    A, Q, P, Jacobians) and, when levels are known (``--levels`` or fixed in the model's strategy),
+    ``DIR/smt/<dialect>/<id>.smt2``. Raises ModelError (not Hurwitz, bad levels). Returns the written paths."""
+    from cvnl_lang.compiler.backends.smtlib.emit import write_atomic
+    from cvnl_lang.compiler.passes.derive import derive
+
+    out = Path(out_dir)
+    der = derive(ir)
+    target = out / "derivation.json"
+    write_atomic(target, der.dumps())
+    paths = [target]
+    levels = levels if levels is not None else ir.strategy.levels
+    if levels:
+        paths += emit_for_levels(ir, der, levels, out / "smt", neural=neural, with_source=with_source)
     return paths
