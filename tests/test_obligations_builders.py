@@ -75,7 +75,8 @@ def test_roa_band_and_box_faces(vdp):
     f = der.subsystems["S2"].f
     assert sp.expand(ob.goal - (2 * x.T * der.subsystems["S2"].P * f)[0]) == 0
     faces = O.box(ir, der, q, "1.3662")
-    assert [b.id for b in faces] == ["box.S2.x1.lo", "box.S2.x1.hi", "box.S2.x2.lo", "box.S2.x2.hi"]
+    assert [b.id for b in faces] == ["box.S2.quad.x1.lo", "box.S2.quad.x1.hi", "box.S2.quad.x2.lo",
+                                     "box.S2.quad.x2.hi"]
     b = faces[0]
     assert b.box[b.variables[0]] == (Fraction("-2.5"), Fraction("-2.5"))
     assert b.goal == -q.V and b.bound == -(Fraction("1.3662") + Fraction(1, 10000))

@@ -154,6 +154,7 @@ def local_gain(ir: SystemIR, der, target: str, source: str, ci, cj, r=None) -> O
 
 
 # ---------------------------------------------------------------- isolated certificates
+_SHORT = {"quadratic": "quad", "neural": "neural", "polynomial": "poly"}
 _ROA_KIND = {"quadratic": "quad_roa", "neural": "neural_roa", "polynomial": "poly_roa"}
 
 
@@ -186,7 +187,7 @@ def box(ir: SystemIR, der, cand: Candidate, c, gap=None) -> list[Obligation]:
     out = []
     for sym, st in zip(cand.symbols, ir.subsystem(sub).states):
         for side, val in (("lo", Fraction(st.lo)), ("hi", Fraction(st.hi))):
-            ob = _make(ir, f"box.{sub}.{st.name}.{side}", "box", [sub], [], -cand.V, -(c + gap),
+            ob = _make(ir, f"box.{sub}.{_SHORT[cand.kind]}.{st.name}.{side}", "box", [sub], [], -cand.V, -(c + gap),
                        _span_lyap(ir, sub, cand.kind), cand.functions, candidate=cand.kind, level=c, gap=gap,
                        face=f"{st.name}={side}")
             bx = dict(ob.box)

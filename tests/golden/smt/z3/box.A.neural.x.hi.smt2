@@ -1,16 +1,18 @@
-; cvnl obligation box.A.x.hi
+; cvnl obligation box.A.neural.x.hi
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0
 ; delta: 0.0001
 ; epsilon: -
-; dialect: dreal
+; dialect: z3
 ; claim: for all variables in the box satisfying the region, goal <= bound
 ; this file asserts the negation: unsat = proved
-(set-logic QF_NRA)
-(set-option :precision 0.0001)
+; uninterpreted: tanh  (declared without definition: unsat is sound, sat is inconclusive)
+(set-logic ALL)
+(set-option :produce-models true)
 (declare-fun A.x () Real)
 (declare-fun A.y () Real)
+(declare-fun tanh (Real) Real)
 ; neural function V_A: 2 inputs, hidden widths [3], activation tanh
 (define-fun V_A.h1_0 ((in0 Real) (in1 Real)) Real (tanh (+ (* 0.5 in0) (* (- 0.25) in1))))
 (define-fun V_A.h1_1 ((in0 Real) (in1 Real)) Real (tanh (+ 0.1000000000000000055511151231257827021181583404541015625 (* 0.1000000000000000055511151231257827021181583404541015625 in0) (* 0.75 in1))))

@@ -1,4 +1,4 @@
-; cvnl obligation box.B.z.hi
+; cvnl obligation box.B.quad.z.hi
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0

@@ -1,20 +1,21 @@
-; cvnl obligation box.A.x.lo
+; cvnl obligation box.A.neural.y.hi
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0
 ; delta: 0.0001
 ; epsilon: -
-; dialect: dreal
+; dialect: cvc5
 ; claim: for all variables in the box satisfying the region, goal <= bound
 ; this file asserts the negation: unsat = proved
-(set-logic QF_NRA)
-(set-option :precision 0.0001)
+(set-logic ALL)
+(set-option :produce-models true)
 (declare-fun A.x () Real)
 (declare-fun A.y () Real)
+(define-fun cvnl_tanh ((z Real)) Real (- 1.0 (/ 2.0 (+ (exp (* 2.0 z)) 1.0))))
 ; neural function V_A: 2 inputs, hidden widths [3], activation tanh
-(define-fun V_A.h1_0 ((in0 Real) (in1 Real)) Real (tanh (+ (* 0.5 in0) (* (- 0.25) in1))))
-(define-fun V_A.h1_1 ((in0 Real) (in1 Real)) Real (tanh (+ 0.1000000000000000055511151231257827021181583404541015625 (* 0.1000000000000000055511151231257827021181583404541015625 in0) (* 0.75 in1))))
-(define-fun V_A.h1_2 ((in0 Real) (in1 Real)) Real (tanh (+ (- 0.200000000000000011102230246251565404236316680908203125) (* (- 1.0) in0) (* 0.299999999999999988897769753748434595763683319091796875 in1))))
+(define-fun V_A.h1_0 ((in0 Real) (in1 Real)) Real (cvnl_tanh (+ (* 0.5 in0) (* (- 0.25) in1))))
+(define-fun V_A.h1_1 ((in0 Real) (in1 Real)) Real (cvnl_tanh (+ 0.1000000000000000055511151231257827021181583404541015625 (* 0.1000000000000000055511151231257827021181583404541015625 in0) (* 0.75 in1))))
+(define-fun V_A.h1_2 ((in0 Real) (in1 Real)) Real (cvnl_tanh (+ (- 0.200000000000000011102230246251565404236316680908203125) (* (- 1.0) in0) (* 0.299999999999999988897769753748434595763683319091796875 in1))))
 (define-fun V_A ((in0 Real) (in1 Real)) Real (+ 0.05000000000000000277555756156289135105907917022705078125 (V_A.h1_0 in0 in1) (* (- 0.5) (V_A.h1_1 in0 in1)) (* 0.25 (V_A.h1_2 in0 in1))))
 (define-fun V_A.d1_0_0 ((in0 Real) (in1 Real)) Real (* (- 1.0 (* (V_A.h1_0 in0 in1) (V_A.h1_0 in0 in1))) 0.5))
 (define-fun V_A.d1_0_1 ((in0 Real) (in1 Real)) Real (* (- 1.0 (* (V_A.h1_0 in0 in1) (V_A.h1_0 in0 in1))) (- 0.25)))
@@ -25,8 +26,8 @@
 (define-fun V_A.grad0 ((in0 Real) (in1 Real)) Real (+ (V_A.d1_0_0 in0 in1) (* (- 0.5) (V_A.d1_1_0 in0 in1)) (* 0.25 (V_A.d1_2_0 in0 in1))))
 (define-fun V_A.grad1 ((in0 Real) (in1 Real)) Real (+ (V_A.d1_0_1 in0 in1) (* (- 0.5) (V_A.d1_1_1 in0 in1)) (* 0.25 (V_A.d1_2_1 in0 in1))))
 (assert (<= (- 2.0) A.x))
-(assert (<= A.x (- 2.0)))
-(assert (<= (- 2.0) A.y))
+(assert (<= A.x 2.0))
+(assert (<= 2.0 A.y))
 (assert (<= A.y 2.0))
 (assert (> (- (V_A A.x A.y)) (- 0.8001)))
 (check-sat)

@@ -1,10 +1,10 @@
-; cvnl obligation box.B.z.hi
+; cvnl obligation box.B.quad.z.hi
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0
 ; delta: 0.0001
 ; epsilon: -
-; dialect: cvc5
+; dialect: z3
 ; claim: for all variables in the box satisfying the region, goal <= bound
 ; this file asserts the negation: unsat = proved
 (set-logic ALL)

@@ -1,4 +1,4 @@
-; cvnl obligation box.A.x.lo
+; cvnl obligation box.A.neural.y.lo
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0
@@ -27,9 +27,9 @@
 (define-fun V_A.grad0 ((in0 Real) (in1 Real)) Real (+ (V_A.d1_0_0 in0 in1) (* (- 0.5) (V_A.d1_1_0 in0 in1)) (* 0.25 (V_A.d1_2_0 in0 in1))))
 (define-fun V_A.grad1 ((in0 Real) (in1 Real)) Real (+ (V_A.d1_0_1 in0 in1) (* (- 0.5) (V_A.d1_1_1 in0 in1)) (* 0.25 (V_A.d1_2_1 in0 in1))))
 (assert (<= (- 2.0) A.x))
-(assert (<= A.x (- 2.0)))
+(assert (<= A.x 2.0))
 (assert (<= (- 2.0) A.y))
-(assert (<= A.y 2.0))
+(assert (<= A.y (- 2.0)))
 (assert (> (- (V_A A.x A.y)) (- 0.8001)))
 (check-sat)
 (exit)

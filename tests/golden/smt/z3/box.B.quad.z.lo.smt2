@@ -1,4 +1,4 @@
-; cvnl obligation box.B.z.hi
+; cvnl obligation box.B.quad.z.lo
 ; kind: box
 ; source: -
 ; compiler: cvnlc 0.1.0
@@ -10,8 +10,8 @@
 (set-logic ALL)
 (set-option :produce-models true)
 (declare-fun B.z () Real)
-(assert (<= 1.0 B.z))
-(assert (<= B.z 1.0))
+(assert (<= (- 1.0) B.z))
+(assert (<= B.z (- 1.0)))
 (assert (> (- (* 0.5 (* B.z B.z))) (- 0.4501)))
 (check-sat)
 (exit)
