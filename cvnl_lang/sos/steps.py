@@ -51,26 +51,39 @@ class Multipliers:
     s3: list[NumPoly] | None = None
 
 
-def bisect(feasible, low: float, high: float, rel_tol: float, max_high: float):
-    """Largest t in [low, high] with feasible(t), grown by doubling while high is feasible.
+def bisect(feasible, guess: float, rel_tol: float, max_high: float, min_low: float):
+    """Largest t with feasible(t), to relative accuracy ``rel_tol``.
 
-    ``low`` shrinks while infeasible. Returns (t, value of the last feasible call), or
-    (None, None) when nothing above max_high * 1e-12 is feasible. Feasibility is assumed monotone (true for these programs up to solver accuracy)."""
-    best = feasible(low)
-    while best is None:
-        high, low = low, low / 8.0
-        if low < max_high * 1e-12:
-            return None, None
-        best = feasible(low)
-    while high < max_high:
-        found = feasible(high)
-        if found is None:
-            break
-        low, best = high, found
-        high *= 2.0
+    The bracket starts at ``guess`` (the previous iterate's value, usually within a few percent
+    of the answer) and widens geometrically, so a bisection costs about log2(0.25/rel_tol)
+    solves. Returns (t, value of the feasible call at t), (None, None) when nothing down to
+    ``min_low`` is feasible, or max_high when everything up to it is.
+    Feasibility is assumed monotone in t (true for these programs up to solver accuracy)."""
+    low, best, high = None, None, None
+    found = feasible(guess)
+    if found is not None:
+        low, best, factor = guess, found, 1.25
+        while high is None:
+            if low >= max_high:
+                return low, best
+            t = min(low * factor, max_high)
+            found = feasible(t)
+            if found is None:
+                high = t
+            else:
+                low, best, factor = t, found, factor * factor
     else:
-        return low, best
-    while high - low > rel_tol * max(high, 1e-12):
+        high, factor = guess, 0.8
+        while low is None:
+            t = high * factor
+            if t < min_low:
+                return None, None
+            found = feasible(t)
+            if found is None:
+                high, factor = t, factor * factor
+            else:
+                low, best = t, found
+    while high - low > rel_tol * high:
         mid = 0.5 * (low + high)
         found = feasible(mid)
         if found is None:
@@ -102,7 +115,7 @@ def gamma_step(problem: Problem, v: NumPoly, rel_tol: float, start: float):
         vals = prog.values()
         return Multipliers(s2=s2.value(vals), s3=[s.value(vals) for s in box_multipliers])
 
-    return bisect(feasible, 0.5 * start, start, rel_tol, max_high=start * 1e6)
+    return bisect(feasible, start, rel_tol, max_high=start * 1e6, min_low=start * 1e-9)
 
 
 def beta_step(problem: Problem, v: NumPoly, gamma: float, rel_tol: float, start: float):
@@ -120,7 +133,7 @@ def beta_step(problem: Problem, v: NumPoly, gamma: float, rel_tol: float, start:
             return None
         return Multipliers(s1=s1.value(prog.values()))
 
-    return bisect(feasible, 0.5 * start, start, rel_tol, max_high=start * 1e6)
+    return bisect(feasible, start, rel_tol, max_high=start * 1e6, min_low=start * 1e-9)
 
 
 def v_step(problem: Problem, gamma: float, mult: Multipliers):
