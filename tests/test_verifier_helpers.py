@@ -37,7 +37,8 @@ def random_poly(syms, degree, rng, terms=6, coef=3):
     for _ in range(terms):
         powers = rng.integers(0, degree + 1, size=len(syms))
         while powers.sum() > degree:
-            powers[rng.integers(len(syms))] -= 1
+            k = rng.integers(len(syms))
+            powers[k] = max(0, powers[k] - 1)
         c = sp.Rational(int(rng.integers(-coef * 10, coef * 10 + 1)), 10)
         m = sp.Integer(1)
         for s, p in zip(syms, powers):
