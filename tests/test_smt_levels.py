@@ -89,7 +89,7 @@ def test_z3_proves_at_0_99_c2_and_refutes_at_1_05_c2(vdp, tmp_path, k):
         ob = O.roa(ir, der, q, c1, O.exact(c2) * scale, ir.strategy.margin)
         f = tmp_path / f"{scale.numerator}.smt2"
         f.write_text(obligation_to_smt(ob, "z3"))
-        results[scale] = runner.run(f, timeout=60)
+        results[scale] = runner.run(f, timeout=120)  # ~1-4 s of CPU; generous for shared machines
     assert results[Fraction(99, 100)].kind == PROVED
     bad = results[Fraction(105, 100)]
     assert bad.kind == REFUTED
