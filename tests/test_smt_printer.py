@@ -7,7 +7,6 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-import sympy as sp
 
 from cvnl_lang.compiler.backends.smtlib.emit import obligation_to_smt
 from cvnl_lang.compiler.backends.smtlib.numerals import precision_literal, real_literal, terminating_decimal

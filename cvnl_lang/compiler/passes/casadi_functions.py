@@ -24,9 +24,7 @@ def sympy_to_casadi(e: sp.Expr, env: dict[sp.Symbol, ca.SX]) -> ca.SX:
     """Translate a sympy expression over the symbols of ``env`` into a casadi SX expression."""
     if isinstance(e, sp.Symbol):
         return env[e]
-    if isinstance(e, sp.Rational):
-        return ca.SX(float(e.p) / float(e.q)) if abs(e.p) < 2**53 and e.q < 2**53 else ca.SX(float(e))
-    if isinstance(e, sp.Number):
+    if isinstance(e, sp.Number):  # exact rationals become their nearest float64 (numeric use only)
         return ca.SX(float(e))
     if isinstance(e, sp.Add):
         out = ca.SX(0)
