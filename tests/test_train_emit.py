@@ -163,3 +163,13 @@ def test_settings_resolution():
 def test_no_neural_candidate_no_scripts(tmp_path):
     assert emit_training_scripts(vdp10(3, neural=None), tmp_path) == []
     assert json.loads((tmp_path / "train" / "manifest.json").read_text())["jobs"] == []
+
+
+def test_parsed_example_gives_the_fixture_jobs():
+    semantics = pytest.importorskip("cvnl_lang.semantics")
+    if not hasattr(semantics, "load_model"):
+        pytest.skip("front end not available")
+    example = Path(__file__).resolve().parents[1] / "examples" / "vdp10" / "vdp10_d3.net"
+    parsed = plan_jobs(semantics.load_model(example))
+    fixture = plan_jobs(vdp10(3))
+    assert [(n, h, s) for n, h, s, _ in parsed] == [(n, h, s) for n, h, s, _ in fixture]

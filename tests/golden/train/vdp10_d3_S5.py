@@ -13,7 +13,7 @@ Zubov's PDE  grad W(x) . f(x) = -Psi(x) (1 - W(x)),  Psi = alpha (1 + W) |x|^2, 
 whose solution is 0 at the origin, below 1 on the region of attraction and 1 outside it. The loss is
   L_r  mean squared PDE residual on uniform collocation points of the domain box,
   L_b  beta(c1 |x|^2) <= W(x) <= beta(c2 |x|^2), beta(s) = tanh(alpha s), on points near the origin
-       (the origin included, so W(0) = 0). c1, c2 come from the linearisation A = Df(0): the
+       (the origin included and weighted up, so W(0) = 0). c1, c2 come from the linearisation A = Df(0): the
        quadratic Lyapunov function x'Px with A'P + PA = -I is the integral of |x(t)|^2 along the
        linear flow, so V(x) = x'Px + o(|x|^2) and c1 = (1 - m) lambda_min(P), c2 = (1 + m) lambda_max(P),
   L_d  mean squared error against W_hat(x) = tanh(alpha * integral_0^inf |phi(t, x)|^2 dt) (1 when the
@@ -22,7 +22,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash b6b313f8b5da74eade1b89eb454a2b236e7f3a66bc3ce76570a3f617fc686853.
+Content hash 42f2f125f7969f7219abd7362d2dc63a4b3e081e8dae12d2fbbdad0ac8e124b2.
 """
 import argparse
 import hashlib
@@ -36,7 +36,8 @@ import time
 import numpy as np
 import torch
 
-HASH = "b6b313f8b5da74eade1b89eb454a2b236e7f3a66bc3ce76570a3f617fc686853"
+HASH = "42f2f125f7969f7219abd7362d2dc63a4b3e081e8dae12d2fbbdad0ac8e124b2"
+DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
 STATES = ['x1', 'x2']  # order of the input of W
@@ -78,27 +79,42 @@ def vector_field(x):
 
 
 class ZubovNet(torch.nn.Module):
-    """tanh MLP with a linear output; attribute names give the state_dict keys LyZNet uses."""
+    """tanh MLP with a linear output; attribute names give the state_dict keys LyZNet uses.
 
-    def __init__(self, n_inputs, hidden):
+    Training sees the inputs divided by the box half-widths (``input_scale``), which keeps the
+    first layer out of saturation; ``fold_input_scale`` moves that division into layers.0.weight
+    before saving, so the saved net takes the states themselves (a layer is x @ W.T + b).
+    """
+
+    def __init__(self, n_inputs, hidden, input_scale=None):
         super().__init__()
         sizes = [n_inputs] + list(hidden)
         self.layers = torch.nn.ModuleList(torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.final_layer = torch.nn.Linear(sizes[-1], 1)
+        self.input_scale = input_scale  # a plain attribute: not part of the state_dict
+
+    def _scaled(self, v):
+        return v if self.input_scale is None else v / self.input_scale
 
     def forward(self, x):
-        h = x
+        h = self._scaled(x)
         for layer in self.layers:
             h = torch.tanh(layer(h))
         return self.final_layer(h)[:, 0]
 
     def value_and_lie_derivative(self, x, fx):
         """W(x) and grad W(x) . fx, pushing the tangent fx through the layers (forward mode)."""
-        h, t = x, fx
+        h, t = self._scaled(x), self._scaled(fx)
         for layer in self.layers:
             h = torch.tanh(layer(h))
             t = (1 - h * h) * (t @ layer.weight.T)
         return self.final_layer(h)[:, 0], (t @ self.final_layer.weight.T)[:, 0]
+
+    def fold_input_scale(self):
+        if self.input_scale is not None:
+            with torch.no_grad():
+                self.layers[0].weight.div_(self.input_scale[None, :])
+            self.input_scale = None
 
 
 def generator(*parts):
@@ -181,7 +197,7 @@ def write_json(obj, path):
 
 def data_set(kind, n, p, cache_dir):
     """(points, W_hat) for n uniform points of the box, cached by the content hash."""
-    key = hashlib.sha256(repr((HASH, kind, n, SETTINGS["seed"], SETTINGS["data_horizon"], SETTINGS["data_dt"],
+    key = hashlib.sha256(repr((DYNAMICS_HASH, ALPHA, kind, n, SETTINGS["seed"], SETTINGS["data_horizon"], SETTINGS["data_dt"],
                                SETTINGS["divergence_factor"])).encode()).hexdigest()[:16]
     path = os.path.join(cache_dir, f"{NAME}-{kind}-{key}.npz")
     if os.path.exists(path):
@@ -213,7 +229,9 @@ class Losses:
         w = net(x)
         below = torch.relu(torch.tanh(ALPHA * self.c1 * s) - w)
         above = torch.relu(w - torch.tanh(ALPHA * self.c2 * s))
-        return (below ** 2 + above ** 2).mean()
+        # x[0] is the origin (see boundary_points): it weighs as much as all the other points, so
+        # that W(0) = 0 holds closely rather than on average.
+        return (below ** 2 + above ** 2).mean() + w[0] ** 2
 
     def data(self, net, x, w_hat):
         return ((net(x) - w_hat) ** 2).mean()
@@ -259,7 +277,7 @@ def main(argv=None):
         SETTINGS[key] = value
 
     torch.set_num_threads(1)
-    started = time.time()
+    started, cpu_started = time.time(), time.process_time()
     out = os.path.abspath(args.out)
     ckpt_dir, cache_dir = os.path.join(out, ".ckpt"), os.path.abspath(args.cache or os.path.join(out, ".cache"))
     for d in (out, ckpt_dir, cache_dir):
@@ -350,6 +368,7 @@ def main(argv=None):
         if not all(torch.isfinite(v).all() for v in net.state_dict().values()):
             net.load_state_dict(before)  # a failed line search must not destroy the Adam result
 
+    net.fold_input_scale()  # from here on the net is exactly the one saved
     hold_c = uniform_box(int(SETTINGS["holdout_collocation"]), generator("holdout-collocation")).float()
     hold_b = boundary_points(1000, generator("holdout-boundary"))
     with torch.no_grad():
@@ -367,7 +386,7 @@ def main(argv=None):
             "zubov": {"alpha": ALPHA, "psi": PSI, "c1": losses.c1, "c2": losses.c2, "P": p.tolist()},
             "settings": SETTINGS, "overrides": overrides, "final_losses": final,
             "history": {"columns": ["loss", "residual", "boundary", "data"], "epochs": history},
-            "seconds": time.time() - started,
+            "seconds": time.time() - started, "cpu_seconds": time.process_time() - cpu_started,
             "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__}}
     for sub in SUBSYSTEMS:
         atomic_save(state, os.path.join(out, f"{sub}.pt"), torch.save)

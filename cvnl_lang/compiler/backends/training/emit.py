@@ -131,8 +131,10 @@ def plan_jobs(ir: SystemIR, *, preset: str | None = None, overrides: dict | None
 def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest: str, settings: dict) -> str:
     dyn = _dynamics(sub)
     lo, hi, _, _ = _box(sub)
+    dynamics_hash = hashlib.sha256(json.dumps({"states": sub.state_names, "lower": lo, "upper": hi,
+                                               "equations": dyn["equation_lines"]}, sort_keys=True).encode()).hexdigest()
     context = {
-        "name": sub.name, "network": ir.network, "subsystems": subsystems, "hash": digest,
+        "name": sub.name, "network": ir.network, "dynamics_hash": dynamics_hash, "subsystems": subsystems, "hash": digest,
         "script_name": f"{sub.name}.py", "activation": settings["activation"],
         "psi": settings["zubov"]["psi"], "psi_text": PSI_TEXT[settings["zubov"]["psi"]],
         "alpha": number_text(Num(settings["zubov"]["alpha"])), "dim": sub.dim,

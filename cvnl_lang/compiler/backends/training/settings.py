@@ -94,7 +94,10 @@ def resolve(settings: dict[str, Any], span: Span | None = None, *, preset: str |
         raise _err("E313", f"activation {activation!r} is not supported by the training back end", span,
                    hint="use tanh")
     zubov = dict(settings.get("zubov") or {})
-    psi = PSI_FORMS.get(str(zubov.get("psi", "alpha * (1 + W) * norm2(x)")))
+    # The front end classifies psi itself (psi_kind); the text form is accepted for hand-built IR.
+    kind = zubov.get("psi_kind")
+    psi = PSI_FORMS.get(str(kind).lower()) if kind is not None else \
+        PSI_FORMS.get(str(zubov.get("psi", "alpha * (1 + W) * norm2(x)")))
     if psi is None:
         raise _err("E314", f"Zubov psi {zubov.get('psi')!r} is not one of the paper's two forms", span,
                    hint="alpha * (1 + W) * norm2(x)  or  alpha * norm2(x)")
