@@ -68,3 +68,22 @@ def test_byte_identical_in_a_fresh_process(tmp_path):
     subprocess.run([sys.executable, "-c", code, str(b)], cwd=ROOT, env=env, check=True, timeout=120)
     for p in sorted(a.rglob("*.smt2")):
         assert p.read_bytes() == (b / p.relative_to(a)).read_bytes(), p.name
+
+
+def test_golden_files_parse_in_z3_and_cvc5():
+    """Every kind, neural macros included, is accepted by the solvers' own parsers."""
+    import pytest
+    z3 = pytest.importorskip("z3")
+    cvc5 = pytest.importorskip("cvc5")
+    for f in sorted((GOLDEN / "z3").glob("*.smt2")):
+        assert len(z3.parse_smt2_file(str(f))) > 0, f.name
+    for f in sorted((GOLDEN / "cvc5").glob("*.smt2")):
+        tm = cvc5.TermManager()
+        s, sm = cvc5.Solver(tm), cvc5.SymbolManager(tm)
+        p = cvc5.InputParser(s, sm)
+        p.setFileInput(cvc5.InputLanguage.SMT_LIB_2_6, str(f))
+        while True:
+            cmd = p.nextCommand()
+            if cmd.isNull() or cmd.getCommandName() == "check-sat":
+                break
+            cmd.invoke(s, sm)
