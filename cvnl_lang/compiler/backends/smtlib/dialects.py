@@ -3,9 +3,12 @@
 - dreal: native transcendental functions (tanh, exp, sin ...), ``(set-logic QF_NRA)``, ``(set-option :precision
   0.0001)`` (decimal point required). Neurons are shared by define-fun macros *with arguments* only: dReal turns a
   0-ary define-fun or a let into a delta-relaxed equality, which would weaken the formula.
-- z3: logic ALL; no exponent literals. z3 has no tanh/exp/sin: such functions are declared uninterpreted, which
-  keeps ``unsat`` sound (it holds for every interpretation) but makes ``sat`` inconclusive; the file header lists
-  them (``; uninterpreted: tanh``) and the z3 runner downgrades such a ``sat`` to UNKNOWN.
+- z3: logic ALL; no exponent literals. Standard SMT-LIB has no tanh/exp/sin, so the file declares them
+  (``(declare-fun tanh (Real) Real)``) and lists them in the header (``; uninterpreted: tanh``). An older z3 then
+  treats them as uninterpreted, which keeps ``unsat`` sound (it holds for every interpretation); z3 5.x (checked
+  with 5.4.1) silently keeps its own built-in exp/sin/cos/tan/tanh instead of the declaration (``(> (tanh 1.0)
+  0.9)`` is unsat), so ``unsat`` rests on z3's transcendental reasoning. Either way a ``sat`` on such a file is
+  not trusted: the z3 runner reports it as UNKNOWN.
 - cvc5: logic ALL with exp/sin/cos; no tanh, defined exactly through exp; negatives as ``(- 1.0)``.
 """
 from __future__ import annotations

@@ -49,7 +49,7 @@ def _header(ob: Obligation, dialect_name: str, uninterpreted: list[str], with_so
              "; this file asserts the negation: unsat = proved"]
     if uninterpreted:
         lines.append(UNINTERPRETED_HEADER + " ".join(uninterpreted)
-                     + "  (declared without definition: unsat is sound, sat is inconclusive)")
+                     + "  (declared, not defined: sat on this file is inconclusive)")
     return lines
 
 

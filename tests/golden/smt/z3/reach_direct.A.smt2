@@ -7,7 +7,7 @@
 ; dialect: z3
 ; claim: for all variables in the box satisfying the region, goal <= bound
 ; this file asserts the negation: unsat = proved
-; uninterpreted: tanh  (declared without definition: unsat is sound, sat is inconclusive)
+; uninterpreted: tanh  (declared, not defined: sat on this file is inconclusive)
 (set-logic ALL)
 (set-option :produce-models true)
 (declare-fun A.x () Real)
