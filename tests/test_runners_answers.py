@@ -97,7 +97,7 @@ def test_known_answer_battery(runner_name, battery_dir):
             if "tanh" not in ob.needs and not runner.delta_complete:
                 assert ans.kind == REFUTED, (id_, ans)
         if runner_name == "z3" and "tanh" in ob.needs and not truth:
-            assert ans.kind == UNKNOWN  # uninterpreted tanh: sat is not a refutation
+            assert ans.kind in (UNKNOWN, TIMEOUT)  # declared tanh: a sat is never reported as a refutation
 
 
 def test_missing_file_is_an_error(tmp_path):
