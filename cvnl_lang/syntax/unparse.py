@@ -161,9 +161,11 @@ class _Printer:
         if span is not None:
             self._trailing(span.end_line)
 
-    def open_block(self, depth: int, head: str, span) -> None:
+    def open_block(self, depth: int, head: str, span, children=()) -> None:
         self.lines.append(INDENT * depth + head + " {")
-        if span is not None:
+        # a comment on the opening line belongs here unless a child starts on that line before it
+        first = next((c.span.line for c in children if getattr(c, "span", None) is not None), None)
+        if span is not None and (first is None or first > span.line):
             self._trailing(span.line)
 
     def close_block(self, depth: int, span) -> None:
@@ -216,15 +218,15 @@ class _Printer:
                 self.emit(depth, text, s.span)
             return
         if isinstance(s, ast.For):
-            self.open_block(depth, _loop_head(s), s.span)
+            self.open_block(depth, _loop_head(s), s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
         elif isinstance(s, ast.CouplingInline):
-            self.open_block(depth, f"coupling {lvalue(s.target)} <- {lvalue(s.source)}", s.span)
+            self.open_block(depth, f"coupling {lvalue(s.target)} <- {lvalue(s.source)}", s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
         elif isinstance(s, ast.SubsystemInline):
-            self.open_block(depth, f"subsystem {lvalue(s.target)}", s.span)
+            self.open_block(depth, f"subsystem {lvalue(s.target)}", s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
         elif isinstance(s, (ast.Lyapunov, ast.Verify)):
@@ -237,7 +239,7 @@ class _Printer:
         return isinstance(s, (ast.For, ast.CouplingInline, ast.Lyapunov, ast.Verify))
 
     def settings(self, head: str, st: ast.Settings, depth: int) -> None:
-        self.open_block(depth, head, st.span)
+        self.open_block(depth, head, st.span, st.entries)
         prev_end = None
         for e in st.entries:
             self._stmt_start(e, depth + 1, prev_end)
@@ -262,11 +264,11 @@ class _Printer:
             params = ", ".join(
                 (f"state {p.name}" if p.is_state else p.name + (f" = {expr(p.default)}" if p.default is not None else ""))
                 for p in it.params)
-            self.open_block(0, f"{kw} {it.name}({params})", it.span)
+            self.open_block(0, f"{kw} {it.name}({params})", it.span, it.body)
             self.block(it.body, 1, None)
             self.close_block(0, it.span)
         elif isinstance(it, ast.Network):
-            self.open_block(0, f"network {it.name}", it.span)
+            self.open_block(0, f"network {it.name}", it.span, it.body)
             self.block(it.body, 1, None)
             self.close_block(0, it.span)
         else:
