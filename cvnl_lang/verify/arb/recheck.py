@@ -9,6 +9,7 @@ Checks, sharing no evaluation code with the torch verifier:
      <= bound (the certificate's exact rational, which must not exceed the obligation's bound
      when the obligation has one); "region" (test k >= 1): constraint k-1's enclosure misses
      [lo, hi].
+Product certificates (separable goals) are dispatched to ``product.recheck_product``.
 """
 from __future__ import annotations
 
@@ -56,6 +57,12 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
     fail = details["failures"]
     try:
         names = [str(v) for v in ob.variables]
+        if certificate.get("format") == "cvnl.product/1":
+            from .product import recheck_product
+            if certificate.get("obligation") != ob.id:
+                fail.append("certificate does not belong to this obligation")
+                return False, details
+            return recheck_product(ob, certificate, recheck_certificate)
         if certificate.get("format") != "cvnl.bnb/1":
             fail.append("unknown certificate format")
             return False, details

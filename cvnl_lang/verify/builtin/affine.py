@@ -216,10 +216,11 @@ def _pick(a: Aff, k: int) -> Aff:
     return Aff(a.c[:, k], a.g[:, k, :], a.r[:, k])
 
 
-def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int]):
+def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int], forms_out: list | None = None):
     """Refined enclosures (lo, hi) of the nodes in ``want`` over the boxes [lo, hi] ([B, n]).
 
-    ``ivals``/``istates`` are the interval pass results for the same boxes."""
+    ``ivals``/``istates`` are the interval pass results for the same boxes; if ``forms_out`` is a
+    list, the affine forms of the ``want`` nodes are appended to it."""
     B, n = lo.shape
     m, h = mid_rad(lo, hi)
     forms: list = []
@@ -264,4 +265,6 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int])
             raise ValueError(op)
         forms.append(f)
         X.append(intersect(ivals[i], a_range(f, h)))
+    if forms_out is not None:
+        forms_out.extend(forms[k] for k in want)
     return [X[k] for k in want]

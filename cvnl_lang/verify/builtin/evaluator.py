@@ -60,11 +60,13 @@ class Evaluator:
     def n(self) -> int:
         return len(self.variables)
 
-    def enclose(self, lo: torch.Tensor, hi: torch.Tensor, refine_all: bool = False):
+    def enclose(self, lo: torch.Tensor, hi: torch.Tensor, refine_all: bool = False, want_grad: bool = False):
         """(goal (lo, hi), [constraint (lo, hi)...], region_miss_code) for boxes [B, n].
 
         Interval pass for all boxes; the affine pass for those the interval pass did not close
-        (``refine_all``: every box not dropped by the region, as sup needs tight upper bounds)."""
+        (``refine_all``: every box not dropped by the region, as sup needs tight upper bounds).
+        ``want_grad`` adds a 4th value: the goal's affine slope per box (zeros where not refined),
+        used only to pick candidate witness points."""
         vals, states = interval.eval_intervals(self.prog, self.weights, lo, hi)
         outs = [vals[k] for k in self.prog.outputs]
         miss = self._miss(outs[1:], lo.shape[0])
@@ -73,13 +75,18 @@ class Evaluator:
         else:
             todo = (miss == 0) & ~(outs[0][1] <= self.bound_dn)
         idx = torch.nonzero(todo).squeeze(1)
+        slope = torch.zeros_like(lo)
         if idx.numel():
+            forms: list = []
             sub_vals = [None if v is None else (v[0][idx], v[1][idx]) for v in vals]
             sub_states = {k: _index_state(st, idx) for k, st in states.items()}
             refined = affine.eval_affine(self.prog, self.weights, lo[idx], hi[idx], sub_vals, sub_states,
-                                         self.prog.outputs)
+                                         self.prog.outputs, forms)
+            slope = slope.index_copy(0, idx, forms[0].g)
             outs = [(o[0].index_copy(0, idx, r[0]), o[1].index_copy(0, idx, r[1])) for o, r in zip(outs, refined)]
             miss = self._miss(outs[1:], lo.shape[0])
+        if want_grad:
+            return outs[0], outs[1:], miss, slope
         return outs[0], outs[1:], miss
 
     def _miss(self, cons, batch: int) -> torch.Tensor:

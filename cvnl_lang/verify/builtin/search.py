@@ -24,6 +24,7 @@ class VerifierOptions:
     threads: int = 1                 # torch.set_num_threads; 2 threads were 20x slower on these VMs
     certificate: bool = True         # collect the leaf boxes
     probes: int = 256                # box centres tried as counterexamples per batch (prove)
+    separable: bool = True           # split product goals over independent variable groups (>= 3 vars)
 
 
 @dataclass
@@ -69,8 +70,40 @@ def prove(ob: Obligation, options: VerifierOptions | None = None) -> ProofResult
         raise ValueError(f"obligation {ob.id} is a query (bound None): use sup()")
     opt = _setup(options)
     t0 = time.perf_counter()
+    split = _split_for(ob, opt)
+    if split is not None:
+        return _prove_separable(ob, split, opt, t0)
     ev = Evaluator(ob)
     return prove_with(ev, opt, t0)
+
+
+def _split_for(ob: Obligation, opt: VerifierOptions):
+    if not opt.separable or len(ob.variables) < 3:
+        return None
+    from .separable import detect
+    return detect(ob)
+
+
+def _prove_separable(ob: Obligation, split, opt: VerifierOptions, t0: float) -> ProofResult:
+    """Decide goal <= bound from certified bounds of the separable sup, tightening the tolerance."""
+    from .separable import sup_separable
+    bound = Fraction(ob.bound)
+    tol = 1e-2 * max(1.0, abs(float(bound)))
+    processed = 0
+    while True:
+        s = sup_separable(ob, split, tol, opt, _sup_generic, t0)
+        processed += s.boxes_processed
+        done = dict(boxes_processed=processed, time_s=time.perf_counter() - t0)
+        if s.empty or (math.isfinite(s.upper) and Fraction(s.upper) <= bound):
+            cert = s.certificate
+            if cert is not None and not s.empty:
+                cert = dict(cert, bound=f"{bound.numerator}/{bound.denominator}")
+            return ProofResult("PROVED", leaves=0, certificate=cert if opt.certificate else None, **done)
+        if s.witness is not None and math.isfinite(s.lower) and Fraction(s.lower) > bound:
+            return ProofResult("REFUTED", counterexample=s.witness, counterexample_value=s.lower, **done)
+        if time.perf_counter() - t0 > opt.time_limit_s or processed >= opt.max_boxes or tol < 1e-12:
+            return ProofResult("UNKNOWN", reason="separable bounds did not decide the claim within the budget", **done)
+        tol /= 100.0
 
 
 def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
@@ -129,6 +162,15 @@ def sup(ob: Obligation, tol: float, options: VerifierOptions | None = None) -> S
     """Certified bounds lower <= sup_{region} goal <= upper by best-first branch and bound."""
     opt = _setup(options)
     t0 = time.perf_counter()
+    split = _split_for(ob, opt)
+    if split is not None:
+        from .separable import sup_separable
+        return sup_separable(ob, split, tol, opt, _sup_generic, t0)
+    return _sup_generic(ob, tol, opt, t0)
+
+
+def _sup_generic(ob: Obligation, tol: float, opt: VerifierOptions, t0: float | None = None) -> SupResult:
+    t0 = time.perf_counter() if t0 is None else t0
     ev = Evaluator(ob, bound=None)
     return sup_with(ev, tol, opt, t0)
 
@@ -168,8 +210,9 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
         lo, hi = ev.split(q_lo[top], q_hi[top])
         q_lo, q_hi, q_ub = q_lo[keep], q_hi[keep], q_ub[keep]
         processed += lo.shape[0]
-        goal, _c, miss = ev.enclose(lo, hi, refine_all=True)
-        centres = (lo + hi) * 0.5
+        goal, _c, miss, slope = ev.enclose(lo, hi, refine_all=True, want_grad=True)
+        # candidate witnesses: box centres and the vertex the goal's linearisation points to
+        centres = torch.cat([(lo + hi) * 0.5, torch.where(slope > 0, hi, torch.where(slope < 0, lo, (lo + hi) * 0.5))])
         gv, feas = ev.point_values(centres)
         cand = torch.where(feas, gv[0], -math.inf)
         if cand.numel() and float(cand.max()) > lower:
