@@ -33,6 +33,21 @@ def sqrt_upper(x: Fraction) -> Fraction:
     return r
 
 
+def split_by_groups(expr: sp.Expr, groups) -> list[sp.Expr] | None:
+    """expr = sum of parts, part k depending only on group k (constants go to part 0); else None."""
+    parts = [sp.Integer(0) for _ in groups]
+    sets = [set(g) for g in groups]
+    for term in sp.Add.make_args(expr):
+        free = term.free_symbols
+        for k, g in enumerate(sets):
+            if free <= g:
+                parts[k] += term
+                break
+        else:
+            return None
+    return parts
+
+
 def frac_level(x) -> Fraction:
     return x if isinstance(x, Fraction) else Fraction(x)
 
@@ -47,9 +62,17 @@ class LocalResult:
     r_pair: dict[tuple[str, str], Fraction] = field(default_factory=dict)
     lam: list[list[Fraction]] | None = None
     scale: Fraction | None = None
+    entries: list = field(default_factory=list)
 
 
 def network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
+    with ctx.ledger.recording() as rec:
+        res = _network_local(ctx, c)
+    res.entries = rec.entries
+    return res
+
+
+def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
     r_self, r_pair = {}, {}
@@ -65,17 +88,27 @@ def network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
         r_self[n] = sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
     for (t, s), cd in der.couplings.items():
         dt, ds = der.subsystems[t], der.subsystems[s]
-        syms = list(dt.symbols) + list(ds.symbols)
-        box = {**box_of(ir, t, dt.symbols), **box_of(ir, s, ds.symbols)}
-        frob2 = sp.Add(*[e ** 2 for e in dt.P * cd.DG])
-        region = [Constraint(ctx.candidates["quadratic"][t].V, None, c[t]),
-                  Constraint(ctx.candidates["quadratic"][s].V, None, c[s])]
-        e = ctx.ledger.sup(query(f"local_gain.{t}.{s}", "local_gain", syms, box, region, frob2, {},
-                                 ctx.coupling_origin(t, s), {"target": t, "source": s, "levels": [c[t], c[s]]}),
-                           ctx.gain_tol)
-        if e.answer == "UNKNOWN":
-            return LocalResult(False, c, None)
-        r_pair[(t, s)] = sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+        frob2 = sp.expand(sp.Add(*[e ** 2 for e in dt.P * cd.DG]))
+        parts = split_by_groups(frob2, [dt.symbols, ds.symbols])
+        if parts is not None:  # a sum of a target part and a source part: two sups over one subsystem each
+            pieces = [(f"local_gain.{t}.{s}.{side}", n, part)
+                      for side, n, part in (("target", t, parts[0]), ("source", s, parts[1]))]
+        else:
+            pieces = [(f"local_gain.{t}.{s}", None, frob2)]
+        total = Fraction(0)
+        for id_, n, part in pieces:
+            names_ = [n] if n else [t, s]
+            syms = [x for m in names_ for x in der.subsystems[m].symbols]
+            box = {k: v for m in names_ for k, v in box_of(ir, m, der.subsystems[m].symbols).items()}
+            region = [Constraint(ctx.candidates["quadratic"][m].V, None, c[m]) for m in names_]
+            if part == 0:
+                continue
+            e = ctx.ledger.sup(query(id_, "local_gain", syms, box, region, part, {}, ctx.coupling_origin(t, s),
+                                     {"target": t, "source": s, "levels": [c[t], c[s]]}), ctx.gain_tol)
+            if e.answer == "UNKNOWN":
+                return LocalResult(False, c, None)
+            total += Fraction(e.bound) if e.answer == "BOUNDED" else 0
+        r_pair[(t, s)] = sqrt_upper(total)
     bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n))
               for n in names}
     lam = build_lambda(names, bounds, r_self, r_pair)
@@ -93,6 +126,17 @@ class ChainResult:
     gains: list[dict[tuple[str, str], Fraction]]
     failed_at: str | None = None
     reason: str = ""
+    entries: list = field(default_factory=list)
+
+
+def ellipsoid_box(P: sp.Matrix, syms, level: Fraction, full: dict) -> dict:
+    """Exact enclosure of {xᵀPx <= level}: |x_k| <= sqrt(level (P^-1)_kk), rounded up rationally."""
+    Pinv = P.inv()
+    out = {}
+    for k, s in enumerate(syms):
+        half = sqrt_upper(level * to_fraction(Pinv[k, k]))
+        out[s] = (max(full[s][0], -half), min(full[s][1], half))
+    return out
 
 
 def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
@@ -101,6 +145,8 @@ def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
     syms = d.symbols
     full = box_of(ctx.ir, name, syms)
     cand = ctx.candidates[kind][name]
+    if kind == "quadratic":
+        return ellipsoid_box(d.P, syms, level, full)
     out = {}
     for k, s in enumerate(syms):
         bounds = []
@@ -131,6 +177,13 @@ def coupling_terms(ctx, kind: str, target: str):
 
 def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction], max_iter: int = 40,
           stall: float = 1e-4) -> ChainResult:
+    with ctx.ledger.recording() as rec:
+        res = _chain(ctx, kind, start, target, max_iter, stall)
+    res.entries = rec.entries
+    return res
+
+
+def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
     names = [s.name for s in ctx.ir.subsystems]
     v = dict(start)
     levels, gains_seq = [dict(v)], []

@@ -96,7 +96,7 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels]) -> StepRecord:
     r = results[Fraction(s).limit_denominator(1 << 20)]
     return StepRecord("local", True, r.p, Fraction(s).limit_denominator(1 << 20), time.perf_counter() - t0,
                       {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                       "r_pair": {f"{t}.{s_}": v for (t, s_), v in r.r_pair.items()}})
+                       "r_pair": {f"{t}.{s_}": v for (t, s_), v in r.r_pair.items()}, "entries": r.entries})
 
 
 def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str, Fraction], search: str,
@@ -123,7 +123,7 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
     if uniform is None:
         uniform = StepRecord(step_name, False, None, None, time.perf_counter() - t0,
                              {"reason": "no certified uniform scale"})
-    if search not in ("per_subsystem", "both"):
+    if search == "uniform":
         return uniform, None
     # Per-subsystem: raise each start level on its own (coordinate ascent on estimates), then certify.
     t1 = time.perf_counter()
@@ -155,9 +155,13 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
                 shrink = Fraction(1, 2) if n == res.failed_at else Fraction(7, 8)
                 factors[n] = base_s + (factors[n] - base_s) * shrink
     if best is None:
-        best = StepRecord(step_name, uniform.ok, uniform.levels, None, time.perf_counter() - t1,
+        best = StepRecord(step_name + "/per_subsystem", uniform.ok, uniform.levels, None, time.perf_counter() - t1,
                           {"chain": uniform.detail.get("chain"), "factors": {n: base_s for n in names},
                            "note": "per-subsystem search found nothing beyond the uniform scale"})
+    else:
+        best.name = step_name + "/per_subsystem"
+    if search == "per_subsystem":
+        return best, None
     return uniform, best
 
 

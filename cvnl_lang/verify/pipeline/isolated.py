@@ -50,6 +50,7 @@ class IsolatedLevels:
     box_cap: Fraction | None
     ok: bool
     notes: list[str] = field(default_factory=list)
+    entries: list = field(default_factory=list)
 
 
 def ellipsoid_box_cap(der_sub, ir, name) -> Fraction:
@@ -104,6 +105,19 @@ def largest_level_where(ctx, cand, violating: list[Constraint], tag: str, kind: 
     return below(-Fraction(e.bound))
 
 
+def recorded(fn):
+    """Attach the ledger entries a level computation used to its result."""
+    def wrapper(ctx, *args):
+        with ctx.ledger.recording() as rec:
+            out = fn(ctx, *args)
+        out.entries = rec.entries
+        return out
+    wrapper.__name__ = fn.__name__
+    wrapper.__doc__ = fn.__doc__
+    return wrapper
+
+
+@recorded
 def quadratic_isolated(ctx, name: str) -> IsolatedLevels:
     d = ctx.der.subsystems[name]
     cand = ctx.candidates["quadratic"][name]
@@ -128,6 +142,7 @@ def quadratic_isolated(ctx, name: str) -> IsolatedLevels:
     return IsolatedLevels(name, "quadratic", c_loc, c2, cap, c2 >= c_loc, notes)
 
 
+@recorded
 def learned_isolated(ctx, name: str, kind: str, quad: IsolatedLevels) -> IsolatedLevels:
     """Neural or polynomial candidate: inclusion into the quadratic ROA, then the isolated band."""
     d = ctx.der.subsystems[name]

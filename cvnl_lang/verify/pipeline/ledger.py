@@ -63,6 +63,13 @@ class Entry:
         return d
 
 
+def _leaf_count(res) -> int:
+    cert = getattr(res, "certificate", None)
+    if isinstance(cert, dict) and isinstance(cert.get("leaves"), list):
+        return len(cert["leaves"])
+    return int(getattr(res, "leaves", 0) or getattr(res, "boxes_processed", 0) or 0)
+
+
 def _jsonable(x):
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -84,6 +91,28 @@ class Ledger:
         self.entries: list[Entry] = []
         self._memo: dict[str, Entry] = {}
         self.hits = 0
+        self._recorders: list[list[Entry]] = []
+
+    def recording(self):
+        """Context manager collecting every entry used inside it (memo hits included), so a step
+        can say exactly which answers its levels rest on."""
+        ledger = self
+
+        class _Rec:
+            def __enter__(self):
+                self.entries = []
+                ledger._recorders.append(self.entries)
+                return self
+
+            def __exit__(self, *exc):
+                ledger._recorders.remove(self.entries)
+                return False
+        return _Rec()
+
+    def _touch(self, e: Entry) -> Entry:
+        for r in self._recorders:
+            r.append(e)
+        return e
 
     def _origin(self, ob: Obligation):
         return ob.origin.to_json() if ob.origin is not None else None
@@ -93,7 +122,7 @@ class Ledger:
         key = obligation_key(ob)
         if key in self._memo:
             self.hits += 1
-            return self._memo[key]
+            return self._touch(self._memo[key])
         t0 = time.perf_counter()
         res = self.verifier.sup(ob, tol if tol is not None else self.tol)
         dt = time.perf_counter() - t0
@@ -104,25 +133,25 @@ class Ledger:
         else:
             answer, upper = "BOUNDED", _frac_text(res.upper)
         lower = res.lower if res.lower not in (None, float("-inf")) else None
-        e = Entry(ob.id, ob.kind, True, answer, upper, _frac_text(lower), dt, int(getattr(res, "leaves", 0) or 0),
+        e = Entry(ob.id, ob.kind, True, answer, upper, _frac_text(lower), dt, _leaf_count(res),
                   self._origin(ob), meta=dict(ob.meta), certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
         self.entries.append(e)
-        return e
+        return self._touch(e)
 
     def prove(self, ob: Obligation) -> Entry:
         key = obligation_key(ob)
         if key in self._memo:
             self.hits += 1
-            return self._memo[key]
+            return self._touch(self._memo[key])
         t0 = time.perf_counter()
         res = self.verifier.prove(ob)
         dt = time.perf_counter() - t0
         e = Entry(ob.id, ob.kind, False, res.status, _frac_text(ob.bound), None, dt,
-                  int(getattr(res, "leaves", 0) or 0), self._origin(ob),
+                  _leaf_count(res), self._origin(ob),
                   meta={**ob.meta, **({"counterexample": res.counterexample} if res.counterexample else {}),
                         **({"reason": res.reason} if getattr(res, "reason", None) else {})},
                   certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
         self.entries.append(e)
-        return e
+        return self._touch(e)

@@ -71,7 +71,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     else:
         step2_levels = q_final.levels
         for n in names:
-            region[n] = {"candidate": "quadratic", "level": step2_levels[n], "step": "reach(quadratic)"}
+            region[n] = {"candidate": "quadratic", "level": step2_levels[n], "step": q_final.name}
 
     for kind in kinds[1:]:
         if step2_levels is None:
@@ -80,7 +80,8 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         if not all(iso_k[n].ok for n in names):
             notes.append(f"no isolated {kind} certificate for " + ", ".join(n for n in names if not iso_k[n].ok))
             continue
-        target = engine.neural_targets(ctx, kind, step2_levels)
+        with ledger.recording() as rec:
+            target = engine.neural_targets(ctx, kind, step2_levels)
         if target is None:
             notes.append(f"{kind}: inclusion into the Step-2 set unknown")
             continue
@@ -91,19 +92,20 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         steps += [s for s in (uni_k, best_k) if s is not None]
         k_final = _better(ctx, kind, uni_k, best_k)
         if k_final is not None:
+            k_final.detail["target_entries"] = rec.entries
+            k_final.detail["target"] = target
             for n in names:
-                region[n] = {"candidate": kind, "level": k_final.levels[n], "step": f"reach({kind})"}
+                region[n] = {"candidate": kind, "level": k_final.levels[n], "step": k_final.name}
     result = "certified" if all(region[n]["level"] is not None for n in names) else "unknown"
     return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
 
 
 def _better(ctx, kind, uni, best):
-    """The certified step record whose region is larger (grid area), or None."""
+    """The certified step record whose region is larger (grid area), marked as chosen; or None."""
+    from cvnl_lang.report.area import total_area
     options = [s for s in (uni, best) if s is not None and s.ok and s.levels]
     if not options:
         return None
-    if len(options) == 1:
-        return options[0]
-    from cvnl_lang.verify.pipeline.estimate import ChainEstimator  # noqa: F401 (areas below)
-    from cvnl_lang.report.area import total_area
-    return max(options, key=lambda s: total_area(ctx, kind, s.levels))
+    chosen = max(options, key=lambda s: total_area(ctx, kind, s.levels))
+    chosen.detail["chosen"] = True
+    return chosen

@@ -1,0 +1,33 @@
+"""cvnlc run FILE -o OUT: compile, train (unless weights are given or already trained), verify."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("model", help=".net file")
+    p.add_argument("-o", "--out", required=True, help="output directory")
+    p.add_argument("--weights", help="pre-trained weights directory (skips training)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+    p.add_argument("--epochs", type=int, help="override training epochs (smoke runs)")
+    p.add_argument("--collocation", type=int, help="override collocation points")
+    p.add_argument("--data", type=int, help="override data points")
+    p.add_argument("--search", choices=["uniform", "per_subsystem", "both"])
+    p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
+    p.add_argument("--no-plots", action="store_true")
+
+
+def run(args) -> int:
+    from cvnl_lang.verify.pipeline.job import load_ir, verify_model
+    out = Path(args.out)
+    ir = load_ir(Path(args.model))
+    from cvnl_lang.commands.compile import write_outputs
+    write_outputs(ir, out, args)
+    weights = Path(args.weights) if args.weights else None
+    wants_neural = any(ly.kind == "neural" for ly in ir.lyapunov) and "reach(neural)" in ir.strategy.steps
+    if wants_neural and weights is None:
+        from cvnl_lang.train.runner import train_all
+        overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
+        train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=True)
+    return verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
+                        plots=not args.no_plots, ir=ir)

@@ -1,0 +1,21 @@
+"""cvnlc verify FILE -o OUT: the paper's steps, a certificate, a report, plots and SMT-LIB files."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_arguments(p):
+    p.add_argument("model", help=".net file (or a directory from `cvnlc compile` holding ir.json)")
+    p.add_argument("-o", "--out", required=True, help="output directory")
+    p.add_argument("--weights", help="directory with <subsystem>.pt or .npz pre-trained weights")
+    p.add_argument("--search", choices=["uniform", "per_subsystem", "both"],
+                   help="level search (default: the model's, else both)")
+    p.add_argument("--solver", choices=["builtin", "dreal"], help="override the model's solver")
+    p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
+    p.add_argument("--no-plots", action="store_true", help="skip plots")
+
+
+def run(args) -> int:
+    from cvnl_lang.verify.pipeline.job import verify_model
+    return verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
+                        search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots)

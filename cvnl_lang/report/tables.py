@@ -1,0 +1,79 @@
+"""report.md / report.json: a Table-I-like summary of a verification run."""
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+from pathlib import Path
+
+from cvnl_lang.fsutil import atomic_write_text
+from cvnl_lang.report.area import area_table
+
+
+def _lv(x):
+    return None if x is None else float(x)
+
+
+def build_report(ctx, outcome) -> dict:
+    names = [s.name for s in ctx.ir.subsystems]
+    rows = []
+    for kind, per in outcome.isolated.items():
+        outer = {n: per[n].outer for n in names if per[n].ok}
+        areas = area_table(ctx, kind, outer) if kind in ctx.candidates else {}
+        rows.append({"step": f"isolated({kind})", "scale": None, "levels": {n: _lv(per[n].outer) for n in names},
+                     "inner_levels": {n: _lv(per[n].inner) for n in names},
+                     "area": areas, "total_area": sum(areas.values()) if areas else None,
+                     "wall_s": outcome.timings.get("isolated")})
+    for st in outcome.steps:
+        kind = "quadratic" if st.name == "local" or "quadratic" in st.name else st.name[6:].split(")")[0]
+        kind = "polynomial" if kind == "sos" else kind
+        areas = area_table(ctx, kind, st.levels) if (st.ok and st.levels and kind in ctx.candidates) else {}
+        if st.name == "local" and st.ok:  # P(p) uses the quadratic candidate
+            areas = area_table(ctx, "quadratic", st.levels)
+        rows.append({"step": st.name, "ok": st.ok, "scale": _lv(st.scale),
+                     "levels": {n: _lv(v) for n, v in (st.levels or {}).items()},
+                     "area": areas, "total_area": sum(areas.values()) if areas else 0.0,
+                     "wall_s": st.wall_s, "chosen": bool(st.detail.get("chosen")),
+                     "iterations": len(st.detail["chain"].levels) - 1 if st.detail.get("chain") else None,
+                     "reason": st.detail.get("reason")})
+    final = {n: {"candidate": r["candidate"], "level": _lv(r["level"])} for n, r in outcome.region.items()}
+    final_area = {}
+    for n, r in outcome.region.items():
+        final_area.update(area_table(ctx, r["candidate"], {n: r["level"]}))
+    return {"network": ctx.ir.network, "result": outcome.result, "rows": rows, "final": final,
+            "final_area": final_area, "final_total_area": sum(final_area.values()),
+            "timings": outcome.timings, "wall_s": outcome.wall_s, "notes": outcome.notes,
+            "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits}
+
+
+def render_markdown(rep: dict) -> str:
+    names = list(rep["final"])
+    out = [f"# cvnl verification report: {rep['network']}", "", f"**Result: {rep['result']}**", ""]
+    out.append(f"Total certified area (interconnected, final): **{rep['final_total_area']:.2f}**; "
+               f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits).")
+    out.append("")
+    out.append("| step | ok | scale | total area | wall (s) | " + " | ".join(names) + " |")
+    out.append("|---|---|---|---|---|" + "---|" * len(names))
+    for r in rep["rows"]:
+        lv = " | ".join("–" if r["levels"].get(n) is None else f"{r['levels'][n]:.4g}" for n in names)
+        scale = "–" if r.get("scale") is None else f"{r['scale']:.4g}"
+        area = "–" if r.get("total_area") is None else f"{r['total_area']:.2f}"
+        wall = "–" if r.get("wall_s") is None else f"{r['wall_s']:.1f}"
+        ok = {True: "yes", False: "no", None: ""}[r.get("ok", True)]
+        name = r["step"] + (" (chosen)" if r.get("chosen") else "")
+        out.append(f"| {name} | {ok} | {scale} | {area} | {wall} | {lv} |")
+    out += ["", "Levels are V_i levels of each step's candidate; area is that of {x in box : V_i(x) <= level} "
+            "on a 1001 x 2201 grid (the measure of the reference table).", ""]
+    out.append("| subsystem | candidate | level | area |")
+    out.append("|---|---|---|---|")
+    for n in names:
+        f = rep["final"][n]
+        out.append(f"| {n} | {f['candidate']} | {f['level'] if f['level'] is None else format(f['level'], '.6g')} | "
+                   f"{rep['final_area'].get(n, 0.0):.2f} |")
+    if rep["notes"]:
+        out += ["", "Notes:"] + [f"- {n}" for n in rep["notes"]]
+    return "\n".join(out) + "\n"
+
+
+def write_report(out_dir: Path, rep: dict) -> None:
+    atomic_write_text(Path(out_dir) / "report.json", json.dumps(rep, indent=1, default=str) + "\n")
+    atomic_write_text(Path(out_dir) / "report.md", render_markdown(rep))

@@ -1,0 +1,127 @@
+"""certificate.json: a self-contained record of what was certified and on what it rests.
+
+Contents: the lowered model (IR), the result, the certified region (per subsystem: candidate,
+level, and the candidate itself — P exactly, the network's exact float64 weights, or the
+polynomial's exact terms), every step's levels, Λ, p and gains, and every verifier answer the
+region rests on (id, kind, source location, solver, answer, bound, time, leaf count, the
+serialised obligation and its leaf certificate for `cvnlc recheck`).
+"""
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+from pathlib import Path
+
+from cvnl_lang import __version__
+from cvnl_lang.fsutil import atomic_write_text
+
+CERT_VERSION = 1
+
+
+def _f(x):
+    return None if x is None else str(Fraction(x))
+
+
+def _fl(x):
+    return None if x is None else float(x)
+
+
+def candidate_json(cand) -> dict:
+    if cand.kind == "quadratic":
+        P = cand.data["P"]
+        return {"P": [[str(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])],
+                "P_float": [[float(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])]}
+    if cand.kind == "neural":
+        nf = next(iter(cand.functions.values()))
+        return {"network": nf.to_json()}
+    if cand.kind == "polynomial":
+        return {"polynomial": {"variables": [s.name.split(".", 1)[1] for s in cand.symbols],
+                               "terms": [[str(Fraction(str(c))), list(e)] for c, e in cand.data["terms"]]}}
+    return {}
+
+
+def entry_json(e, serialize) -> dict:
+    d = e.to_json(with_leaves=True)
+    if serialize is not None and e.obligation is not None:
+        try:
+            d["obligation"] = serialize(e.obligation)
+        except Exception as exc:  # an unserialisable obligation must not lose the certificate
+            d["obligation_error"] = f"{type(exc).__name__}: {exc}"
+    return d
+
+
+def step_json(step) -> dict:
+    d = {"name": step.name, "ok": step.ok, "scale": _f(step.scale), "wall_s": round(step.wall_s, 3),
+         "levels": {k: _f(v) for k, v in (step.levels or {}).items()}}
+    det = step.detail or {}
+    if "lambda" in det and det["lambda"] is not None:
+        d["Lambda"] = [[str(x) for x in row] for row in det["lambda"]]
+        d["p"] = {k: _f(v) for k, v in (det.get("p") or {}).items()}
+        d["c"] = {k: _f(v) for k, v in (det.get("c") or {}).items()}
+        d["r_self"] = {k: _f(v) for k, v in det.get("r_self", {}).items()}
+        d["r_pair"] = {k: _f(v) for k, v in det.get("r_pair", {}).items()}
+    ch = det.get("chain")
+    if ch is not None:
+        d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]
+        d["gains"] = [{f"{t}.{s}": _f(g) for (t, s), g in gs.items()} for gs in ch.gains]
+    if "factors" in det:
+        d["factors"] = {k: _f(v) for k, v in det["factors"].items()}
+    if "target" in det:
+        d["target"] = {k: _f(v) for k, v in det["target"].items()}
+    d["chosen"] = bool(det.get("chosen"))
+    for key in ("reason", "note"):
+        if key in det:
+            d[key] = det[key]
+    return d
+
+
+def rested_entries(outcome) -> list:
+    """The ledger entries the certified region rests on, in order, without duplicates."""
+    used = []
+    kinds = {r["candidate"] for r in outcome.region.values()}
+    for kind in kinds | {"quadratic"}:
+        for lv in outcome.isolated.get(kind, {}).values():
+            used += lv.entries
+    for step in outcome.steps:
+        if not step.ok:
+            continue
+        det = step.detail or {}
+        if step.name == "local":
+            used += det.get("entries", [])
+        if det.get("chosen") and det.get("chain") is not None:
+            used += det.get("target_entries", []) + det["chain"].entries
+    seen, out = set(), []
+    for e in used:
+        if id(e) not in seen:
+            seen.add(id(e))
+            out.append(e)
+    return out
+
+
+def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> dict:
+    try:
+        from cvnl_lang.verify.arb import serialize_obligation
+    except ImportError:
+        serialize_obligation = None
+    region = {}
+    for n, r in outcome.region.items():
+        cand = candidates[r["candidate"]][n]
+        region[n] = {"candidate": r["candidate"], "level": _f(r["level"]), "level_float": _fl(r["level"]),
+                     "step": r.get("step"), "states": [s.name for s in ir.subsystem(n).states],
+                     **candidate_json(cand)}
+        if areas and n in areas:
+            region[n]["area"] = areas[n]
+    isolated = {kind: {n: {"inner": _f(lv.inner), "outer": _f(lv.outer), "ok": lv.ok, "notes": lv.notes}
+                       for n, lv in per.items()} for kind, per in outcome.isolated.items()}
+    entries = rested_entries(outcome) if outcome.result == "certified" else outcome.ledger.entries
+    return {"cvnl_certificate": CERT_VERSION, "compiler_version": __version__, "network": ir.network,
+            "result": outcome.result, "region": region, "isolated": isolated,
+            "steps": [step_json(s) for s in outcome.steps],
+            "epsilon": ir.strategy.margin, "notes": outcome.notes,
+            "wall_s": round(outcome.wall_s, 3), "timings": {k: round(v, 3) for k, v in outcome.timings.items()},
+            "obligations": [entry_json(e, serialize_obligation) for e in entries],
+            "model": ir.to_json(with_spans=True)}
+
+
+def write_certificate(out_dir: Path, cert: dict) -> Path:
+    return atomic_write_text(Path(out_dir) / "certificate.json", json.dumps(cert, indent=1, sort_keys=False) + "\n")

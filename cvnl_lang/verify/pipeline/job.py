@@ -1,0 +1,78 @@
+"""`cvnlc verify` as a function: load, derive, bind candidates, run the steps, write outputs."""
+from __future__ import annotations
+
+import json
+import time
+from fractions import Fraction
+from pathlib import Path
+
+from cvnl_lang.cli import EXIT_OK, EXIT_REFUTED, EXIT_UNKNOWN
+
+
+def load_ir(path: Path):
+    path = Path(path)
+    if path.is_dir() and (path / "ir.json").exists():
+        from cvnl_lang.compiler.ir import SystemIR
+        return SystemIR.loads((path / "ir.json").read_text())
+    from cvnl_lang.semantics import load_model
+    return load_model(path)
+
+
+def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
+                 console=None, ir=None) -> int:
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.report.area import area_table
+    from cvnl_lang.report.tables import build_report, write_report
+    from cvnl_lang.verify.certificate import build_certificate, write_certificate
+    from cvnl_lang.verify.pipeline.engine import Context
+    from cvnl_lang.verify.pipeline.run import run_strategy
+    from cvnl_lang.verify.pipeline.setup import build_candidates
+    from cvnl_lang.verify.pipeline.verifier import verifier_for
+
+    say = console.print if console is not None else print
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    ir = ir if ir is not None else load_ir(model_path)
+    der = derive(ir)
+    cands = build_candidates(ir, der, weights, out_dir, require_neural=any(
+        s == "reach(neural)" for s in ir.strategy.steps))
+    search = search or ir.strategy.options.get("level_search", "both")
+    verifier = verifier_for(ir.strategy, solver, timeout)
+    say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
+        f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
+    outcome = run_strategy(ir, der, cands, verifier, search=search)
+    eps = Fraction(ir.strategy.margin)
+    ctx = Context(ir, der, cands, outcome.ledger, eps=eps, margin=eps)
+    areas = {}
+    for n, r in outcome.region.items():
+        areas.update(area_table(ctx, r["candidate"], {n: r["level"]}))
+    cert = build_certificate(ir, cands, outcome, areas=areas)
+    write_certificate(out_dir, cert)
+    rep = build_report(ctx, outcome)
+    write_report(out_dir, rep)
+    if plots:
+        from cvnl_lang.report.plots import plot_all
+        plot_all(ctx, outcome, out_dir)
+    _emit_smt(ir, der, cands, outcome, out_dir, say)
+    say(f"result: {outcome.result}; total certified area {rep['final_total_area']:.2f}; "
+        f"{time.perf_counter() - t0:.1f} s; wrote {out_dir}/certificate.json, report.md, plots/, smt/")
+    for note in outcome.notes:
+        say(f"  note: {note}")
+    return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(outcome.result, EXIT_UNKNOWN)
+
+
+def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
+    """SMT-LIB files of the obligations the certificate rests on (paper forms at the final levels)."""
+    from cvnl_lang.compiler.backends.smtlib.emit import emit_obligations
+    from cvnl_lang.fsutil import atomic_write_text
+    from cvnl_lang.verify.pipeline.bind import bound_obligations
+
+    if outcome.result != "certified":
+        return
+    stages = bound_obligations(ir, der, cands, outcome)
+    index = {}
+    for stage, obs in stages.items():
+        emit_obligations(obs, Path(out_dir) / "smt" / stage)
+        index[stage] = [o.id for o in obs]
+    atomic_write_text(Path(out_dir) / "smt" / "index.json", json.dumps(index, indent=1) + "\n")
