@@ -118,3 +118,11 @@ def test_level_helpers_on_quadratic():
     assert lev.lower <= 1.0 and lev.lower > 1.0 - 1e-3 and lev.upper >= lev.lower
     b = min_on_box_boundary(V, (x, y), box_of((x, y), -2, 2) | {y: (F(-1), F(1))}, {}, tol=1e-6)
     assert b.lower <= 1.0 <= b.upper + 1e-12 and b.upper - b.lower <= 1e-5
+
+
+def test_min_value_and_nonempty_sublevel():
+    from cvnl_lang.verify.builtin import min_value
+    V = (x - sp.Rational(1, 3)) ** 2 + y ** 2 + sp.Rational(1, 5)
+    r = min_value(V, (x, y), B11, {}, tol=1e-6)
+    assert r.lower <= 0.2 <= r.upper and r.upper - r.lower <= 1e-6 and r.witness is not None
+    assert r.upper < 0.21            # so {V <= 0.21} is certified non-empty by the witness

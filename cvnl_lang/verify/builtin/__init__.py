@@ -7,6 +7,7 @@ Public API (the pipeline codes against exactly these names)::
     prove_many(obs, jobs, options=None), sup_many(obs, tol, jobs, options=None)   # process pool
     inf_level_violating(V, lie, variables, box, functions, c1, eps, tol)  # best band level
     min_on_box_boundary(V, variables, box, functions, tol)                 # sublevel set inside box
+    min_value(V, variables, box, functions, tol)                           # sublevel set non-empty
 
 Soundness argument
 ------------------
@@ -37,10 +38,10 @@ Soundness argument
 """
 from __future__ import annotations
 
-from .levels import inf_level_violating, min_on_box_boundary
+from .levels import LevelResult, inf_level_violating, min_on_box_boundary, min_value
 from .parallel import prove_many, sup_many
 from .program import UnsupportedExpression
 from .search import ProofResult, SupResult, VerifierOptions, prove, sup
 
 __all__ = ["prove", "sup", "prove_many", "sup_many", "VerifierOptions", "ProofResult", "SupResult",
-           "inf_level_violating", "min_on_box_boundary", "UnsupportedExpression"]
+           "inf_level_violating", "min_on_box_boundary", "min_value", "LevelResult", "UnsupportedExpression"]

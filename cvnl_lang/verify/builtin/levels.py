@@ -1,19 +1,22 @@
 """Extreme-level queries built on ``sup`` (best-first branch and bound, no bisection).
 
-* ``inf_level_violating``: a certified lower bound L of
-  c* = inf { V(x) : x in box, V(x) >= c1, lie(x) >= -eps }, i.e. for every level c2 < L ... more
-  precisely every x in the box with c1 <= V(x) <= c2 and c2 < c* satisfies lie(x) < -eps; at
-  c2 = L the band obligation "c1 <= V <= L  =>  lie <= -eps" holds except possibly on the set
-  {lie = -eps exactly} at V = L, so callers should prove it at a level slightly below L.
-  Computed as -sup(-V) over the region {V >= c1, lie >= -eps}.
+* ``inf_level_violating``: certified bounds lower <= c* <= upper of
+  c* = inf { V(x) : x in box, V(x) >= c1, lie(x) >= -eps }, computed as -sup(-V) over that region.
+  For every c2 < c* (so for every c2 < lower), each x in the box with c1 <= V(x) <= c2 has
+  lie(x) < -eps: the band obligation "c1 <= V <= c2 => lie <= -eps" holds. ``upper`` comes from a
+  witness x (V(x) <= upper, lie(x) >= -eps confirmed), so no level above ``upper`` can pass the band
+  with a strict margin. ``empty``: no violating point at all (every level up to the box's passes).
+* ``min_value``: certified bounds of min V over the box (and region); the sublevel set {V <= c}
+  is non-empty when ``upper < c`` (``witness`` is a point with V(witness) <= upper, by outward-rounded
+  evaluation) and empty when ``lower > c``.
 * ``min_on_box_boundary``: certified bounds of min V over the boundary of the box (the union of
   its 2n faces, each a sup query of -V); a sublevel set {V <= c} with c < min stays inside the box.
-Both return a LevelResult with ``lower`` (certified), ``upper`` (attained at a witness, when found).
+All return a LevelResult with ``lower`` (certified), ``upper`` (attained at a witness, when found).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from fractions import Fraction
 
 import sympy as sp
@@ -29,6 +32,7 @@ class LevelResult:
     upper: float                 # the infimum is <= upper (from a feasible witness), inf if none
     empty: bool                  # the constraint set is empty: every level works
     results: list                # the underlying SupResults (certificates inside)
+    witness: dict | None = None  # a point attaining ``upper`` (min_value, inf_level_violating)
 
 
 def _frac(x) -> Fraction:
@@ -41,7 +45,15 @@ def inf_level_violating(V: sp.Expr, lie: sp.Expr, variables, box, functions, c1,
                     region=(Constraint(V, lo=_frac(c1)), Constraint(lie, lo=-_frac(eps))),
                     goal=-V, bound=None, functions=dict(functions))
     r = sup(ob, tol, options)
-    return LevelResult(lower=-r.upper, upper=-r.lower, empty=r.empty, results=[r])
+    return LevelResult(lower=-r.upper, upper=-r.lower, empty=r.empty, results=[r], witness=r.witness)
+
+
+def min_value(V: sp.Expr, variables, box, functions, tol: float = 1e-3, region=(),
+              options: VerifierOptions | None = None, ob_id: str = "min") -> LevelResult:
+    ob = Obligation(id=ob_id, kind="nonempty", variables=tuple(variables), box=dict(box), region=tuple(region),
+                    goal=-V, bound=None, functions=dict(functions))
+    r = sup(ob, tol, options)
+    return LevelResult(lower=-r.upper, upper=-r.lower, empty=r.empty, results=[r], witness=r.witness)
 
 
 def box_faces(ob_box: dict, variables):
@@ -67,4 +79,4 @@ def min_on_box_boundary(V: sp.Expr, variables, box, functions, tol: float = 1e-3
     return LevelResult(lower=lower, upper=upper, empty=False, results=results)
 
 
-__all__ = ["LevelResult", "inf_level_violating", "min_on_box_boundary", "box_faces", "replace"]
+__all__ = ["LevelResult", "inf_level_violating", "min_on_box_boundary", "min_value", "box_faces"]

@@ -52,6 +52,15 @@ class SupResult:
     reason: str | None = None
     extra: dict = field(default_factory=dict)
 
+    @property
+    def leaves(self) -> int:
+        """Leaf boxes in the certificate (0 without one; product certificates count their factors')."""
+        c = self.certificate or {}
+        if "leaves" in c:
+            return len(c["leaves"])
+        return sum(len((f.get(k) or {}).get("leaves", [])) for f in c.get("factors", [])
+                   for k in ("sup_certificate", "inf_certificate"))
+
 
 def _setup(options: VerifierOptions | None) -> VerifierOptions:
     options = options or VerifierOptions()
