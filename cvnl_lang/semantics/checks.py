@@ -42,10 +42,13 @@ def check_origin(subsystems: list[ir.SubsystemIR], couplings: list[ir.CouplingIR
     for s in subsystems:
         for state, rhs in s.equations.items():
             zero, residual = _residual(rhs)
-            if not zero:
-                bag.error("E204", f"f(0) != 0: the equation of {s.name}.{state} is {residual} at the origin",
-                          eq_spans.get((s.name, state)) or s.span,
-                          hint="the origin must be an equilibrium; shift coordinates so that f(0) = 0")
+            if zero:
+                continue
+            eq = eq_spans.get((s.name, state))
+            # an equation from a template is reported where the user instantiated it
+            at, notes = (s.span, (f"the equation is at {eq}",)) if s.template and s.span else (eq or s.span, ())
+            bag.error("E204", f"f(0) != 0: the equation of {s.name}.{state} is {residual} at the origin", at,
+                      notes=notes, hint="the origin must be an equilibrium; shift coordinates so that f(0) = 0")
     for c in couplings:
         zero, residual = _residual(c.expr)
         if not zero:

@@ -251,6 +251,9 @@ def _subsystem_of(base, scope: Scope) -> str:
     if scope.coupling is not None and not idx and root.id in ("target", "source"):
         return scope.coupling[0] if root.id == "target" else scope.coupling[1]
     name = resolve_lvalue(ast.LValue(root.id, tuple(idx), root.span), scope)
+    if scope.states is not None and scope.coupling is None:
+        raise scope.error("E212", f"a subsystem's equations use only its own states, not states of `{name}`",
+                          base.span, hint="put terms that involve another subsystem in a `coupling`")
     if scope.subsystems is None or name not in scope.subsystems:
         hint = _suggest(name, scope.subsystems or ())
         raise scope.error("E101", f"unknown subsystem `{name}`", base.span, hint=hint)
