@@ -56,7 +56,12 @@ def test_case_files_cover_every_static_check_of_the_issue():
     # f(0) != 0, G(0,0) != 0, empty domain, origin excluded, Q size, Q not PD, step prerequisites,
     # import cycle, syntax errors
     for code in ("E101", "E102", "E105", "E201", "E202", "E203", "E204", "E205", "E206", "E207",
-                 "E301", "E302", "E304", "E104", "E001", "E002", "E003"):
+                 "E301", "E302", "E304", "E104", "E001", "E002", "E003",
+                 # and the others: unknown module/file, unknown function, function arity, index range,
+                 # type errors, self-coupling, division by zero, cross-subsystem equation, settings,
+                 # steps, polynomial candidates, unknown candidate kind
+                 "E103", "E106", "E107", "E208", "E209", "E210", "E211", "E212", "E305", "E306", "E308",
+                 "E310"):
         assert code in codes, code
 
 

@@ -147,11 +147,16 @@ class _SubsystemBuilder:
                               notes=(f"first declared at {self.state_spans[name]}",))
         if name in scope.values:
             raise scope.error("E102", f"state `{name}` has the name of a parameter", s.target.span)
-        lo = require_const(evaluate(s.lo, scope), s.lo.span, scope, "a domain bound")
-        hi = require_const(evaluate(s.hi, scope), s.hi.span, scope, "a domain bound")
         self.state_spans[name] = s.span
-        if lo.value is None or hi.value is None:
-            raise scope.error("E209", "domain bounds must be exact numbers", s.span)
+        try:
+            lo = require_const(evaluate(s.lo, scope), s.lo.span, scope, "a domain bound")
+            hi = require_const(evaluate(s.hi, scope), s.hi.span, scope, "a domain bound")
+            if lo.value is None or hi.value is None:
+                raise scope.error("E209", "domain bounds must be exact numbers", s.span)
+        except EvalError:
+            # keep the state (with a placeholder box) so its equation does not also report "undeclared"
+            self.states.append(ir.StateIR(name, "0", "0", s.span))
+            raise
         if lo.value >= hi.value:
             scope.error("E206", f"the domain of `{name}` is empty: [{value_text(lo)}, {value_text(hi)}]",
                         s.span, hint="write the lower bound first, and make it smaller than the upper one")
