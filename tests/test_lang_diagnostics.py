@@ -170,3 +170,24 @@ def test_levels_file_is_validated(tmp_path):
     system = load_model(m)
     # JSON numbers keep their exact text; the fixed levels make `local` unnecessary
     assert system.strategy.levels == {"S1": {"quadratic": {"local": "0.2243", "roa": ["0.2243", "1.9588"]}}}
+
+
+def test_deep_nesting_is_a_diagnostic_not_a_crash(tmp_path):
+    deep = tmp_path / "deep.net"
+    deep.write_text("network d { subsystem A { state x in [-1, 1]; der x = " + "-" * 3000 + "x } }\n")
+    rc, out, err = _run(["check", str(deep)])
+    assert rc == 3 and "E005" in err and "internal error" not in err
+    assert _run(["fmt", str(deep)])[0] == 3
+    long_sum = tmp_path / "sum.net"
+    long_sum.write_text("network s { subsystem A { state x in [-1, 1]; der x = -x + sum(k in 1..2000: 0 * x) } }\n")
+    assert _run(["check", str(long_sum)])[0] == 0  # balanced internally: no recursion limit hit
+
+
+def test_origin_check_falls_back_to_sympy_only_when_exact_evaluation_cannot_decide(tmp_path):
+    pytest.importorskip("sympy")
+    m = tmp_path / "o.net"
+    m.write_text("network o {\n  subsystem A { state x in [-1, 1]; der x = -x + cos(1) - cos(1) }\n"
+                 "  subsystem B { state y in [-1, 1]; der y = -y + sin(1) }\n}\n")
+    _, diags = check_model(m)
+    assert [(d.code, d.span.line) for d in diags] == [("E204", 3)]
+    assert "sin(1)" in diags[0].message

@@ -40,7 +40,12 @@ def load_model(path: str | Path) -> ir.SystemIR:
     bag = DiagnosticBag()
     model = loader.load(path, bag)
     _raise(bag)
-    return lower_module(model, bag)
+    try:
+        return lower_module(model, bag)
+    except RecursionError:  # parameters substituted into each other can still nest too deeply
+        bag.error("E213", "the model's expressions nest too deeply to process", None,
+                  hint="simplify parameter definitions that build on each other")
+        raise ModelError(_dedupe(bag.items)) from None
 
 
 def lower_module(model, bag: DiagnosticBag) -> ir.SystemIR:

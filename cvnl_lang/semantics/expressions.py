@@ -282,18 +282,30 @@ def _sum(e: ast.SumOver, scope: Scope) -> Value:
     hi = as_int(evaluate(e.hi, scope), e.hi.span, scope, "a sum bound")
     if hi - lo + 1 > MAX_SUM_TERMS:
         raise scope.error("E209", f"sum over more than {MAX_SUM_TERMS} terms", e.span)
-    total: Value | None = None
+    terms = []
     for k in range(lo, hi + 1):
         inner = scope.child()
         inner.values[e.var] = Const(ir.Num(str(k)), Fraction(k))
-        term = _scalar(evaluate(e.body, inner), e.body.span, scope)
-        if total is None:
-            total = term
-        else:
-            tree = ir.Bin("+", total.expr, term.expr)
-            if isinstance(total, Const) and isinstance(term, Const):
-                val = (total.value + term.value) if total.value is not None and term.value is not None else None
-                total = Const(tree, val)
-            else:
-                total = Sym(tree)
-    return total if total is not None else Const(ir.Num("0"), Fraction(0))
+        terms.append(_scalar(evaluate(e.body, inner), e.body.span, scope))
+    if not terms:
+        return Const(ir.Num("0"), Fraction(0))
+    return _add_all(terms)
+
+
+def _add2(a, b):
+    tree = ir.Bin("+", a.expr, b.expr)
+    if isinstance(a, Const) and isinstance(b, Const):
+        return Const(tree, (a.value + b.value) if a.value is not None and b.value is not None else None)
+    return Sym(tree)
+
+
+def _add_all(terms: list):
+    """t1 + t2 + ... left to right, as written; long sums as a balanced tree, so that the depth
+    of the expression (which every later pass walks recursively) grows only logarithmically."""
+    if len(terms) <= 32:
+        total = terms[0]
+        for t in terms[1:]:
+            total = _add2(total, t)
+        return total
+    mid = len(terms) // 2
+    return _add2(_add_all(terms[:mid]), _add_all(terms[mid:]))

@@ -323,9 +323,38 @@ def parse_text(text: str, path: str = "<string>") -> ast.Module:
     except (ValueError, IndexError, RecursionError) as e:  # e.g. pathological nesting
         raise ModelError([Diagnostic("E004", f"input could not be parsed: {type(e).__name__}",
                                      Span(path, 1, 1, 1, 2))]) from None
+    deep = _too_deep(items)
+    if deep is not None:
+        raise ModelError([Diagnostic("E005", f"expression nested more than {MAX_EXPR_DEPTH} levels deep",
+                                     deep.span or Span(path, 1, 1, 1, 2),
+                                     hint="split it with `param` definitions or a sum(k in a..b: ...)")])
     comments = collect_comments(text)
     blanks = frozenset(i for i, line in enumerate(text.splitlines(), start=1) if not line.strip())
     return ast.Module(items, path, tuple(comments), blanks)
+
+
+MAX_EXPR_DEPTH = 200  # every later pass walks expressions recursively; beyond this, refuse politely
+_EXPR_TYPES = (ast.Number, ast.Name, ast.String, ast.Index, ast.Member, ast.Call, ast.SumOver, ast.ListLiteral,
+               ast.Neg, ast.Binary, ast.Power)
+
+
+def _too_deep(items):
+    """The first expression node nested deeper than MAX_EXPR_DEPTH (iterative: no recursion)."""
+    stack = [(it, 0) for it in items]
+    while stack:
+        node, depth = stack.pop()
+        if isinstance(node, tuple):
+            stack.extend((x, depth) for x in node)
+            continue
+        if not hasattr(node, "__dataclass_fields__"):
+            continue
+        d = depth + 1 if isinstance(node, _EXPR_TYPES) else depth
+        if d > MAX_EXPR_DEPTH:
+            return node
+        for name in node.__dataclass_fields__:
+            if name != "span":
+                stack.append((getattr(node, name), d))
+    return None
 
 
 def collect_comments(text: str) -> list[ast.Comment]:
