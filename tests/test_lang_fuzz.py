@@ -14,7 +14,6 @@ import os
 import random
 from pathlib import Path
 
-import pytest
 
 from cvnl_lang import cli
 

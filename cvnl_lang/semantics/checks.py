@@ -5,7 +5,6 @@ decide (e.g. a term cos(1) - cos(1)) is sympy imported, on the IR tree, never on
 """
 from __future__ import annotations
 
-from fractions import Fraction
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import DiagnosticBag

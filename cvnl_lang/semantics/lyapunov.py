@@ -9,13 +9,12 @@ from fractions import Fraction
 from pathlib import Path
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import Span
 from cvnl_lang.syntax import ast
 from cvnl_lang.syntax.unparse import expr as expr_text
 from cvnl_lang.semantics import settings as S
 from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, evaluate
 from cvnl_lang.semantics.polynomial import NotPolynomial, expand
-from cvnl_lang.semantics.values import Sym, fraction_text, value_text
+from cvnl_lang.semantics.values import fraction_text, value_text
 from cvnl_lang.semantics.weights import weight_shapes_problem
 
 KINDS = ("quadratic", "neural", "polynomial", "weights", "sos")

@@ -6,7 +6,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import DiagnosticBag, Span
+from cvnl_lang.diagnostics import Span
 from cvnl_lang.syntax import ast
 from cvnl_lang.semantics import settings as S
 from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, _suggest

@@ -1,0 +1,86 @@
+"""Couplings: `coupling S[i] <- S[j]: der x += ...` and `coupling S[i] <- S[j] = Template(...)`.
+
+A coupling term G_ij is added to one state equation of the target i and may reference only the
+states of i and j (E201 otherwise); inside a coupling template `target` is i and `source` is j.
+"""
+from __future__ import annotations
+
+from cvnl_lang.compiler import ir
+from cvnl_lang.syntax import ast
+from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, evaluate, resolve_lvalue
+from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
+from cvnl_lang.semantics.values import ListVal
+
+
+class CouplingLowering:
+    """Mixed into NetworkBuilder: needs ``self.model`` (templates) and ``self.built.couplings``."""
+
+    def coupling(self, s, scope: Scope) -> None:
+        target = self._coupled(s.target, scope)
+        source = self._coupled(s.source, scope)
+        if target == source:
+            raise scope.error("E210", f"a coupling connects two different subsystems, not {target} to itself",
+                              s.span)
+        subsystems = scope.subsystems
+        if isinstance(s, ast.CouplingInline):
+            sc = scope.child(coupling=(target, source))
+            for d in s.body:
+                try:
+                    self._coupling_term(d, sc, target, source, d.span)
+                except EvalError:
+                    continue
+            return
+        ref = self.model.templates.get(s.template)
+        if ref is None or not ref.template.is_coupling:
+            cps = [n for n, r in self.model.templates.items() if r.template.is_coupling]
+            what = "is a subsystem template, not a coupling template" if ref is not None else "is not a known coupling template"
+            raise scope.error("E101", f"`{s.template}` {what}", s.span,
+                              hint=_suggest(s.template, cps) or (f"coupling templates: {', '.join(sorted(cps))}" if cps
+                                                                  else "import couplings"))
+        tpl = ref.template
+        inner = Scope(self.bag, subsystems=subsystems, coupling=(target, source),
+                      notes=note(s.span, f"coupling {target} <- {source} = {tpl.name}(...)"))
+        if bind_arguments(tpl, s.args, scope, inner, s.span) is None:
+            return
+        self._coupling_body(tpl.body, inner, target, source, s.span)
+
+    def _coupling_body(self, body, scope: Scope, target: str, source: str, span) -> None:
+        for st in body:
+            try:
+                if isinstance(st, ast.Der):
+                    self._coupling_term(st, scope, target, source, span)
+                elif isinstance(st, ast.Param):
+                    if st.name in scope.values:
+                        raise scope.error("E102", f"`{st.name}` is already defined", st.span)
+                    scope.values[st.name] = evaluate(st.value, scope)
+                elif isinstance(st, ast.For):
+                    for b in loop_bindings(st, scope):
+                        self._coupling_body(st.body, bind_loop(scope, b, st.span), target, source, span)
+                else:
+                    raise scope.error("E209", "a coupling may only add terms (`der x += ...`)", st.span)
+            except EvalError:
+                continue
+
+    def _coupled(self, lv: ast.LValue, scope: Scope) -> str:
+        name = resolve_lvalue(lv, scope)
+        if name not in (scope.subsystems or {}):
+            raise scope.error("E101", f"unknown subsystem `{name}`", lv.span,
+                              hint=_suggest(name, scope.subsystems or ()))
+        return name
+
+    def _coupling_term(self, d: ast.Der, scope: Scope, target: str, source: str, span) -> None:
+        if d.op != "+=":
+            raise scope.error("E209", "a coupling adds a term: write `der x += ...`", d.span)
+        state = resolve_lvalue(d.target, scope)
+        state_span = d.target.span
+        if not d.target.indices and state in scope.state_params:
+            state, arg_span = scope.state_params[state]
+            state_span = arg_span or state_span
+        if state not in scope.subsystems[target]:
+            raise scope.error("E202", f"subsystem {target} has no state `{state}`", state_span,
+                              hint=f"its states: {', '.join(scope.subsystems[target])}")
+        v = evaluate(d.expr, scope)
+        if isinstance(v, ListVal):
+            raise scope.error("E209", "a coupling term must be a number expression", d.expr.span)
+        # a template's term is reported at the user's `coupling ... = T(...)` line, not inside the stdlib
+        self.built.couplings.append(ir.CouplingIR(target, source, state, v.expr, span))
