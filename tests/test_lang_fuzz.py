@@ -14,7 +14,6 @@ import os
 import random
 from pathlib import Path
 
-
 from cvnl_lang import cli
 
 ROOT = Path(__file__).resolve().parent.parent
