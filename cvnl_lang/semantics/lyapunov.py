@@ -47,7 +47,7 @@ def lower_lyapunov(spec: ast.Lyapunov, scope: Scope, subsystems: dict[str, ir.Su
         if n in names:
             raise scope.error("E102", f"`{n}` is listed twice", t.span)
         names.append(n)
-    targets = names or list(subsystems)
+    targets = [n for n in subsystems if n in names] if names else list(subsystems)  # declaration order
     handler = {"quadratic": _quadratic, "neural": _neural, "polynomial": _polynomial,
                "weights": _weights, "sos": _sos}[spec.kind]
     return handler(spec, scope, [subsystems[n] for n in targets], model_dir)
