@@ -58,7 +58,7 @@ def test_one_dimensional_claim_holds_exactly_with_z3():
     z3 = pytest.importorskip("z3")
     x = sp.Symbol("x", real=True)
     result = sos_lyapunov(sp.Matrix([-x + x**3]), [x], sp.Matrix([[HALF]]), degree=4,
-                          multiplier_degree=2, iterations=2)
+                          multiplier_degree=2, iterations=2, progress=True)
     level = Fraction(result.claimed_level)
     xv = z3.Real("x")
     v = sum(z3.RealVal(str(c)) * xv ** m[0] for c, m in result.terms)

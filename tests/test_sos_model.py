@@ -9,7 +9,7 @@ pytest.importorskip("cvxpy")
 from cvnl_lang.compiler.ir import LyapunovIR, StrategyIR, SystemIR  # noqa: E402
 from cvnl_lang.compiler.passes.derive import derive  # noqa: E402
 from cvnl_lang.diagnostics import ModelError  # noqa: E402
-from cvnl_lang.sos.model import sos_candidates, sos_options  # noqa: E402
+from cvnl_lang.sos.model import polynomial_candidates, sos_candidates, sos_options  # noqa: E402
 from ir_fixtures import van_der_pol  # noqa: E402
 
 
@@ -34,6 +34,9 @@ def test_quadratic_sos_level_matches_the_reference_c2_and_duplicates_are_reused(
     quadratic = (mu / 2 + 1 / mu) * x1**2 - x1 * x2 + x2**2 / mu
     assert sp.expand(results["S2"].V - quadratic) == 0
     assert results["S1"].polynomial_terms()[0] == ["1.425", [2, 0]]
+    candidates, _ = polynomial_candidates(ir, derive(ir))
+    assert candidates["S2"].kind == "polynomial"
+    assert sp.expand(candidates["S2"].V - quadratic) == 0
 
 
 def test_settings_are_checked():

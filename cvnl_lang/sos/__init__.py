@@ -8,7 +8,7 @@ cvxpy is imported lazily by the submodules, so importing this package stays chea
 """
 from cvnl_lang.sos.result import SOSResult
 
-__all__ = ["sos_lyapunov", "SOSResult", "sublevel_area"]
+__all__ = ["sos_lyapunov", "SOSResult", "sos_candidates", "sublevel_area"]
 
 
 def sos_lyapunov(*args, **kwargs) -> SOSResult:
@@ -22,3 +22,11 @@ sos_lyapunov.__doc__ = "See cvnl_lang.sos.expanding_interior.sos_lyapunov."
 def sublevel_area(*args, **kwargs) -> float:
     from cvnl_lang.sos.area import sublevel_area as area
     return area(*args, **kwargs)
+
+
+def sos_candidates(*args, **kwargs) -> dict:
+    from cvnl_lang.sos.model import sos_candidates as run
+    return run(*args, **kwargs)
+
+
+sos_candidates.__doc__ = "See cvnl_lang.sos.model.sos_candidates."

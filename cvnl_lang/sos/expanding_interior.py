@@ -36,7 +36,7 @@ def sos_lyapunov(f: sp.Matrix, x: list[sp.Symbol], P: sp.Matrix, degree: int = 6
     ``box``: optional [(lo, hi), ...] per state with lo < 0 < hi; the γ-step then also
     certifies {V ≤ γ} ⊂ box. ``shape``: "P" (p = xᵀPx) or "identity" (p = xᵀx).
     ``box_margin``: certify containment in the box shrunk by this fraction (0.01 keeps the set
-    1% away from the walls, which a sound re-check at the claimed level needs).
+    1% away from the walls, so a sound re-check need not back off for the box).
     ``decrease_margin``: ε in ∇V·f <= -ε|y|² and V >= ε|y|² (y = x / box half-widths).
     ``span``: where diagnostics point (e.g. the `lyapunov sos` block).
     Raises ModelError E340 for non-polynomial dynamics, E341 for unusable P, box or origin."""

@@ -79,3 +79,14 @@ def _identity_key(f, symbols, P, box, options) -> tuple:
     renamed = tuple(sp.srepr(sp.expand(fk.xreplace(dict(zip(symbols, placeholders)))))
                     for fk in f)
     return (renamed, tuple(sp.srepr(e) for e in P), tuple(box), tuple(sorted(options.items())))
+
+
+def polynomial_candidates(ir, der, progress: bool = False) -> tuple[dict, dict[str, SOSResult]]:
+    """({subsystem: Candidate of kind "polynomial"}, {subsystem: SOSResult}) for the pipeline:
+    ``candidates["polynomial"] = polynomial_candidates(ir, der)[0]`` before running the steps
+    (the strategy maps reach(sos) to the polynomial candidates)."""
+    from cvnl_lang.compiler.passes.candidates import polynomial_candidate
+
+    results = sos_candidates(ir, der, progress)
+    return ({n: polynomial_candidate(der, n, r.polynomial_terms()) for n, r in results.items()},
+            results)
