@@ -176,3 +176,12 @@ def test_generated_comments_are_kept_and_fmt_is_idempotent(m, comments):
     assert parse_text(once) == parsed
     assert format_module(parse_text(once)) == once
     assert sorted(c.text for c in parse_text(once).comments) == sorted(c.text for c in parsed.comments)
+
+
+def test_crlf_and_byte_order_mark_are_accepted_and_normalised(tmp_path):
+    f = tmp_path / "crlf.net"
+    f.write_bytes(b"\xef\xbb\xbfnetwork m {\r\n  subsystem A { state x in [-1, 1]  # c\r\n der x = -x }\r\n}\r\n")
+    assert _run(["check", str(f)])[0] == 0
+    rc, out, _ = _run(["fmt", str(f)])
+    assert rc == 0 and "\r" not in out and "\ufeff" not in out and "# c" in out
+    assert _run(["fmt", "--check", str(f)])[0] == 3

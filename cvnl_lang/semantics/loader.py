@@ -38,7 +38,7 @@ _PARSED: dict[tuple[str, str], tuple[str, ast.Module]] = {}
 def _parse_cached(path: Path, key: str) -> ast.Module:
     """Files are parsed once per process for the same text (the stdlib, in tests and editors)."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError, ValueError):
         return parse_file(path)  # reports the problem as a diagnostic
     hit = _PARSED.get((key, str(path)))

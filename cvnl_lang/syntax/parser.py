@@ -376,7 +376,7 @@ def collect_comments(text: str) -> list[ast.Comment]:
 def parse_file(path: str | Path) -> ast.Module:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # an editor's byte-order mark is not an error
     except FileNotFoundError:
         raise ModelError([Diagnostic("E103", f"file not found: {p}", None)]) from None
     except (OSError, UnicodeDecodeError) as e:
