@@ -77,7 +77,24 @@ def value_text(c: Const) -> str:
         return c.expr.text
     if c.value is not None:
         return fraction_text(c.value)
-    return "?"
+    return ir_text(c.expr)  # not rational (e.g. sin(1)): the exact expression, as text
+
+
+def ir_text(e: ir.Expr) -> str:
+    """Fully parenthesised text of a constant IR expression: `sin(1)`, `(2 * sqrt(2))`."""
+    if isinstance(e, ir.Num):
+        return e.text
+    if isinstance(e, ir.Var):
+        return f"{e.subsystem}.{e.state}"
+    if isinstance(e, ir.Neg):
+        return f"(-{ir_text(e.arg)})"
+    if isinstance(e, ir.Bin):
+        return f"({ir_text(e.left)} {e.op} {ir_text(e.right)})"
+    if isinstance(e, ir.Pow):
+        return f"({ir_text(e.base)}^{ir_text(e.exponent)})"
+    if isinstance(e, ir.Call):
+        return f"{e.fn}({', '.join(ir_text(a) for a in e.args)})"
+    raise TypeError(e)
 
 
 def negate_num_text(text: str) -> str:

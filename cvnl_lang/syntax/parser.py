@@ -301,15 +301,24 @@ def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
         what = f"`{t}`" if t.type != "STRING" else "string"
         notes = (f"expected {_expected(e.expected)}",) if e.expected else ()
         hint = None
+        expected = set(e.expected or ())
         if t.type == "STRING":
             hint = "strings are only allowed as setting values (e.g. path = \"nets/S1.pt\")"
+        elif "COMMA" in expected and t.type in ("NAME", "NUMBER", "MINUS", "LPAR", "LSQB"):
+            hint = "a `,` is missing before it?"
+        elif "EQUAL" in expected and t.type == "PLUSEQUAL":
+            hint = "`+=` adds a coupling term; a subsystem equation is `der x = ...`"
         return Diagnostic("E002", f"unexpected {what}", _tok_span(path, t), notes=notes, hint=hint)
     lines = text.splitlines() or [""]
     line = len(lines)
     col = len(lines[-1]) + 1
     expected = getattr(e, "expected", None) or ()
     notes = (f"expected {_expected(expected)}",) if expected else ()
-    return Diagnostic("E003", "unexpected end of file", Span(path, line, col, line, col + 1), notes=notes)
+    hint = None
+    if text.count("{") > text.count("}"):
+        hint = f"{text.count('{') - text.count('}')} `{{` not closed"
+    return Diagnostic("E003", "unexpected end of file", Span(path, line, col, line, col + 1), notes=notes,
+                      hint=hint)
 
 
 def parse_text(text: str, path: str = "<string>") -> ast.Module:
