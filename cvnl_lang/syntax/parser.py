@@ -5,6 +5,7 @@ E003 (unexpected end of input); they never escape as lark exceptions.
 """
 from __future__ import annotations
 
+import re
 from functools import lru_cache
 from pathlib import Path
 
@@ -328,7 +329,7 @@ def parse_text(text: str, path: str = "<string>") -> ast.Module:
     try:
         items = parser.parse(text)
     except UnexpectedInput as e:
-        raise ModelError([syntax_diagnostic(e, path, text)]) from None
+        raise ModelError(_more_syntax_errors(parser, text, path, syntax_diagnostic(e, path, text))) from None
     except (ValueError, IndexError, RecursionError) as e:  # e.g. pathological nesting
         raise ModelError([Diagnostic("E004", f"input could not be parsed: {type(e).__name__}",
                                      Span(path, 1, 1, 1, 2))]) from None
@@ -340,6 +341,44 @@ def parse_text(text: str, path: str = "<string>") -> ast.Module:
     comments = collect_comments(text)
     blanks = frozenset(i for i, line in enumerate(text.splitlines(), start=1) if not line.strip())
     return ast.Module(items, path, tuple(comments), blanks)
+
+
+_STATEMENT_START = re.compile(r"\s*(state|der|param|subsystem|coupling|lyapunov|verify|import|for)\b")
+MAX_SYNTAX_ERRORS = 20
+
+
+def _more_syntax_errors(parser, text: str, path: str, first: Diagnostic) -> list[Diagnostic]:
+    """Further syntax errors, found by blanking the offending line and parsing again.
+
+    Only done when that line is a whole one-line statement (starts with a statement keyword and
+    its brackets balance), so the re-parse sees the same file minus one statement and what it
+    reports is a real error of the file, not an echo of the first one."""
+    found = [first]
+    lines = text.split("\n")
+    while len(found) < MAX_SYNTAX_ERRORS:
+        d = found[-1]
+        k = (d.span.line - 1) if d.span else -1
+        if not (0 <= k < len(lines)) or d.code == "E003":
+            break
+        line = lines[k]
+        if not _STATEMENT_START.match(line) or any(line.count(a) != line.count(b) for a, b in ("{}", "[]", "()")):
+            break
+        # ... and the statement must end on that line: the next line starts a statement or closes a block
+        rest = [ln for ln in lines[k + 1:] if ln.strip() and not ln.lstrip().startswith("#")]
+        if rest and not (_STATEMENT_START.match(rest[0]) or rest[0].lstrip().startswith(("}", ";"))):
+            break
+        lines[k] = " " * len(line)
+        try:
+            parser.parse("\n".join(lines))
+            break
+        except UnexpectedInput as e:
+            nxt = syntax_diagnostic(e, path, "\n".join(lines))
+            if nxt.span is None or nxt.span.line <= d.span.line or nxt.code == "E003":
+                break
+            found.append(nxt)
+        except Exception:  # the embedded transformer on a partial file: stop quietly
+            break
+    return found
 
 
 MAX_EXPR_DEPTH = 200  # every later pass walks expressions recursively; beyond this, refuse politely
