@@ -13,7 +13,7 @@ except ImportError:  # pragma: no cover
 TINY = {"hidden": [8, 8], "activation": "tanh", "preset": "fast",
         "zubov": {"alpha": "0.1", "psi": "alpha * (1 + W) * norm2(x)"},
         "training": {"seed": 3, "fast": {"epochs": 2, "collocation": 512, "batch": 256, "data": 64,
-                                         "boundary_batch": 32, "lbfgs_steps": 3, "holdout_data": 32,
+                                         "boundary_batch": 32, "lbfgs_steps": 3, "lbfgs_points": 256, "holdout_data": 32,
                                          "holdout_collocation": 256, "data_horizon": "10", "data_dt": "0.05"}}}
 
 

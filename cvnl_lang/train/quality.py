@@ -46,8 +46,12 @@ def net_value_and_lie(layers, x: np.ndarray, fx: np.ndarray) -> tuple[np.ndarray
 
 
 def grid_level_estimate(layers, sub: SubsystemIR, points: tuple[int, ...] | None = None,
-                        origin_radius: float = 0.05) -> dict:
-    """{"level", "area", "box_area", "grid"} for one subsystem (2-D or higher: area = volume)."""
+                        origin_radius: float = 0.05, inner_quadratic: tuple | None = None) -> dict:
+    """{"level", "area", "box_area", "grid"} for one subsystem (2-D or higher: area = volume).
+
+    ``inner_quadratic=(P, c)`` also leaves out {x'Px <= c}, as the verifier does when a quadratic
+    certificate covers the inside of the band (only the band {c_in <= W <= c} must decrease).
+    """
     lo = [float(Num(s.lo).value) for s in sub.states]
     hi = [float(Num(s.hi).value) for s in sub.states]
     if points is None:
@@ -62,6 +66,9 @@ def grid_level_estimate(layers, sub: SubsystemIR, points: tuple[int, ...] | None
     for i in range(sub.dim):
         on_edge |= (x[:, i] == lo[i]) | (x[:, i] == hi[i])
     near_origin = np.linalg.norm(x, axis=1) <= origin_radius
+    if inner_quadratic is not None:
+        p, c = np.asarray(inner_quadratic[0], dtype=float), float(inner_quadratic[1])
+        near_origin |= np.einsum("ni,ij,nj->n", x, p, x) <= c
     bad = (~near_origin & (lie >= 0)) | on_edge
     level = float(np.min(w[bad])) if bad.any() else float(np.max(w))
     inside = w < level

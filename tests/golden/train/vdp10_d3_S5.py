@@ -22,7 +22,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash 42f2f125f7969f7219abd7362d2dc63a4b3e081e8dae12d2fbbdad0ac8e124b2.
+Content hash 8268c8ce379eb4072efc28ab97ee73d16b7ff668d160572b7f8aade8c9072853.
 """
 import argparse
 import hashlib
@@ -36,7 +36,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "42f2f125f7969f7219abd7362d2dc63a4b3e081e8dae12d2fbbdad0ac8e124b2"
+HASH = "8268c8ce379eb4072efc28ab97ee73d16b7ff668d160572b7f8aade8c9072853"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -59,11 +59,13 @@ SETTINGS = {'batch': 1024,
  'epochs': 40,
  'holdout_collocation': 20000,
  'holdout_data': 1000,
- 'lbfgs_steps': 200,
+ 'lbfgs_points': 16384,
+ 'lbfgs_steps': 1000,
  'loss_weights': {'boundary': '1', 'data': '1', 'residual': '1'},
  'lr': '3e-3',
  'lr_final': '1e-5',
  'optimizer': 'adam',
+ 'residual_origin_weight': '0.25',
  'sampling': 'resample',
  'schedule': 'cosine',
  'seed': 0}
@@ -79,42 +81,29 @@ def vector_field(x):
 
 
 class ZubovNet(torch.nn.Module):
-    """tanh MLP with a linear output; attribute names give the state_dict keys LyZNet uses.
+    """tanh MLP with a linear output; attribute names give the state_dict keys LyZNet uses, and a
+    layer computes x @ W.T + b. (Inputs are not rescaled to the box: in a trial on vdp10's S1,
+    dividing them by the box half-widths trained to a larger loss with the same budget.)"""
 
-    Training sees the inputs divided by the box half-widths (``input_scale``), which keeps the
-    first layer out of saturation; ``fold_input_scale`` moves that division into layers.0.weight
-    before saving, so the saved net takes the states themselves (a layer is x @ W.T + b).
-    """
-
-    def __init__(self, n_inputs, hidden, input_scale=None):
+    def __init__(self, n_inputs, hidden):
         super().__init__()
         sizes = [n_inputs] + list(hidden)
         self.layers = torch.nn.ModuleList(torch.nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.final_layer = torch.nn.Linear(sizes[-1], 1)
-        self.input_scale = input_scale  # a plain attribute: not part of the state_dict
-
-    def _scaled(self, v):
-        return v if self.input_scale is None else v / self.input_scale
 
     def forward(self, x):
-        h = self._scaled(x)
+        h = x
         for layer in self.layers:
             h = torch.tanh(layer(h))
         return self.final_layer(h)[:, 0]
 
     def value_and_lie_derivative(self, x, fx):
         """W(x) and grad W(x) . fx, pushing the tangent fx through the layers (forward mode)."""
-        h, t = self._scaled(x), self._scaled(fx)
+        h, t = x, fx
         for layer in self.layers:
             h = torch.tanh(layer(h))
             t = (1 - h * h) * (t @ layer.weight.T)
         return self.final_layer(h)[:, 0], (t @ self.final_layer.weight.T)[:, 0]
-
-    def fold_input_scale(self):
-        if self.input_scale is not None:
-            with torch.no_grad():
-                self.layers[0].weight.div_(self.input_scale[None, :])
-            self.input_scale = None
 
 
 def generator(*parts):
@@ -217,12 +206,21 @@ class Losses:
         w = SETTINGS["loss_weights"]
         self.w_r, self.w_b, self.w_d = float(w["residual"]), float(w["boundary"]), float(w["data"])
 
-    def residual(self, net, x):
+    def residual(self, net, x, weighted=False):
         w, lie = net.value_and_lie_derivative(x, vector_field(x))
-        psi = ALPHA * (x * x).sum(dim=1)
+        s = (x * x).sum(dim=1)
+        psi = ALPHA * s
         if PSI == "alpha_one_plus_w":
             psi = psi * (1 + w)
-        return ((lie + psi * (1 - w)) ** 2).mean()
+        r2 = (lie + psi * (1 - w)) ** 2
+        rho = float(SETTINGS["residual_origin_weight"])
+        if weighted and rho > 0:
+            # Near the origin both sides of the PDE are O(|x|^2), so plain squared residuals there
+            # are negligible and the sign of grad W . f comes out wrong; weighting by 1/(|x|^2 + rho)
+            # (normalised to mean 1 over the points) makes the fit relative there.
+            weight = 1 / (s + rho)
+            r2 = r2 * (weight / weight.mean())
+        return r2.mean()
 
     def boundary(self, net, x):
         s = (x * x).sum(dim=1)
@@ -237,7 +235,7 @@ class Losses:
         return ((net(x) - w_hat) ** 2).mean()
 
     def total(self, net, xc, xb, xd, wd):
-        lr_, lb, ld = self.residual(net, xc), self.boundary(net, xb), self.data(net, xd, wd)
+        lr_, lb, ld = self.residual(net, xc, weighted=True), self.boundary(net, xb), self.data(net, xd, wd)
         return self.w_r * lr_ + self.w_b * lb + self.w_d * ld, (lr_, lb, ld)
 
 
@@ -353,7 +351,7 @@ def main(argv=None):
         # Full-batch polish on a fixed sample: L-BFGS converges much further than Adam on this
         # small, smooth problem once Adam has found the basin.
         gen = generator("lbfgs")
-        xc, xb = uniform_box(max(n_col, 8192), gen).float(), boundary_points(bb * 4, gen)
+        xc, xb = uniform_box(int(SETTINGS["lbfgs_points"]), gen).float(), boundary_points(bb * 4, gen)
         lbfgs = torch.optim.LBFGS(net.parameters(), lr=1, max_iter=lbfgs_steps, history_size=50,
                                   line_search_fn="strong_wolfe", tolerance_grad=1e-12, tolerance_change=1e-14)
 
@@ -368,7 +366,6 @@ def main(argv=None):
         if not all(torch.isfinite(v).all() for v in net.state_dict().values()):
             net.load_state_dict(before)  # a failed line search must not destroy the Adam result
 
-    net.fold_input_scale()  # from here on the net is exactly the one saved
     hold_c = uniform_box(int(SETTINGS["holdout_collocation"]), generator("holdout-collocation")).float()
     hold_b = boundary_points(1000, generator("holdout-boundary"))
     with torch.no_grad():
