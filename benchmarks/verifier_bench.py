@@ -91,7 +91,10 @@ def train_stand_in(seed: int = 0, seconds: float = 45.0):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights")
-    ap.add_argument("--c1", type=float, default=None, help="inner level (default: max V on the circle |x| = 0.3)")
+    ap.add_argument("--c1", type=float, default=None,
+                    help="inner level (default: above max V on |x| = 0.3 and above every sampled point of the "
+                         "disc |x| <= 0.3 where dV.f > -eps)")
+    ap.add_argument("--recheck", action="store_true", help="also time the arb re-check of the band certificate")
     ap.add_argument("--train-seconds", type=float, default=45.0)
     ap.add_argument("--save-weights", help="write the net used to this .npz file")
     ap.add_argument("--profile", action="store_true", help="cProfile the band prove")
@@ -120,8 +123,27 @@ def main(argv=None) -> int:
             a = torch.tanh(a @ torch.tensor(W).T + torch.tensor(b))
         return (a @ torch.tensor(layers[-1][0]).T + torch.tensor(layers[-1][1]))[:, 0]
 
+    def lie_num(pts):
+        X = torch.tensor(pts, dtype=torch.float64, requires_grad=True)
+        a = X
+        for W, b in layers[:-1]:
+            a = torch.tanh(a @ torch.tensor(W).T + torch.tensor(b))
+        v = (a @ torch.tensor(layers[-1][0]).T + torch.tensor(layers[-1][1]))[:, 0]
+        gr, = torch.autograd.grad(v.sum(), X)
+        x, y = X[:, 0].detach(), X[:, 1].detach()
+        return (gr[:, 0] * (-y) + gr[:, 1] * (x - MU * (1 - x ** 2) * y)).numpy(), v.detach().numpy()
+
     th = np.linspace(0, 2 * np.pi, 400)
-    c1 = args.c1 if args.c1 is not None else float(v_num(np.stack([0.3 * np.cos(th), 0.3 * np.sin(th)], 1)).max())
+    c1 = float(v_num(np.stack([0.3 * np.cos(th), 0.3 * np.sin(th)], 1)).max())
+    # a net's decrease condition fails in a small neighbourhood of the origin; the band starts above it
+    g1, g2 = np.meshgrid(np.linspace(-0.3, 0.3, 301), np.linspace(-0.3, 0.3, 301))
+    grid = np.stack([g1.ravel(), g2.ravel()], 1)
+    grid = grid[(grid ** 2).sum(1) <= 0.09]
+    lv, vv = lie_num(grid)
+    near_bad = vv[lv > -float(EPS)]
+    if near_bad.size:
+        c1 = max(c1, float(near_bad.max()) * 1.5)
+    c1 = args.c1 if args.c1 is not None else c1
     c1f = Fraction(c1).limit_denominator(10**6)
     print(f"c1 = {float(c1f):.6f}")
     opts = VerifierOptions(time_limit_s=120.0)
@@ -137,6 +159,11 @@ def main(argv=None) -> int:
     c2 = min(bnd.lower, lev.lower if not lev.empty else bnd.lower)
     c2f = Fraction(c2) - Fraction(1, 10**6)
     print(f"best certified level c2 = {float(c2f):.6f}")
+    if c2f <= c1f:
+        print("the decrease condition fails just above c1: no band to certify (choose --c1)")
+        print(json.dumps({"boxes_per_s": None, "band_certify_s": None, "status": "NO_BAND", "c1": float(c1f),
+                          "c2": float(c2f)}))
+        return 2
     ob = Obligation("band.S1", "neural_roa", (x1, x2), box, (Constraint(V, lo=c1f, hi=c2f),), lie, -EPS, functions=fns)
     t = time.perf_counter()
     if args.profile:
@@ -151,6 +178,11 @@ def main(argv=None) -> int:
     print(f"band prove: {r.status} in {band_s:.3f} s, {r.boxes_processed} boxes, {r.leaves} leaves, "
           f"{bps:.0f} boxes/s {r.reason or ''}")
     import os
+    if args.recheck and r.certificate is not None:
+        from cvnl_lang.verify.arb import recheck_certificate
+        t = time.perf_counter()
+        ok, det = recheck_certificate(ob, r.certificate)
+        print(f"arb re-check of {det['leaves']} leaves: {'ok' if ok else 'REJECTED'} in {time.perf_counter() - t:.1f} s")
     print(f"band prove CPU time {band_cpu:.3f} s (one torch thread; load average {os.getloadavg()[0]:.1f})")
     print(json.dumps({"boxes_per_s": round(bps, 1), "band_certify_s": round(band_s, 3),
                       "band_certify_cpu_s": round(band_cpu, 3), "status": r.status,

@@ -124,6 +124,7 @@ def test_cvnlc_recheck_exit_codes(tmp_path, poly_case, capsys):
     good = tmp_path / "cert.json"
     write_bundle(str(good), [(ob, cert)])
     assert cvnlc(["recheck", str(good)]) == 0
+    assert cvnlc(["recheck", "--jobs", "2", str(good)]) == 0
     badc = _tamper(cert, "widen_leaf")
     bad = tmp_path / "bad.json"
     write_bundle(str(bad), [(ob, cert), (ob, badc)])

@@ -16,6 +16,7 @@ HELP = "re-check a certificate independently (arb ball arithmetic)"
 def add_arguments(parser) -> None:
     parser.add_argument("cert", help="certificate bundle (JSON, format cvnl.recheck/1)")
     parser.add_argument("--json", action="store_true", help="print the per-obligation details as JSON")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes for the leaf checks (default 1)")
 
 
 def _fail(msg: str):
@@ -38,7 +39,7 @@ def run(args) -> int:
             cert = item["certificate"]
         except (SerialisationError, KeyError, TypeError) as e:
             _fail(f"item {k} of {args.cert}: {e}")
-        ok, details = recheck_certificate(ob, cert)
+        ok, details = recheck_certificate(ob, cert, jobs=max(1, args.jobs))
         all_ok &= ok
         details["ok"] = ok
         reports.append(details)

@@ -6,30 +6,38 @@ for scalar expressions in ``evaluate``.
 """
 from __future__ import annotations
 
+import weakref
+
 import flint
 
 from .evaluate import imono, imul, isech2
 
 arb = flint.arb
+arb_mat = flint.arb_mat
+
+
+def _mats(W):
+    rows = W.reshape(W.shape[0], -1).tolist()
+    flat = [float(w) for row in rows for w in row]
+    return (arb_mat(len(rows), len(rows[0]), flat), arb_mat(len(rows), len(rows[0]), [abs(w) for w in flat]))
 
 
 def _linear(ev, W, b, xs):
-    """xs: list of (X, Form); W: rows of arb; b: list of arb or None."""
+    """z = W x + b for a list xs of (X, Form); W = (arb_mat, |W| arb_mat), b an arb_mat column or None.
+
+    Ball matrix products do the work in C: the ball product W X is the interval image of X, the
+    centres and slopes go through one product W [c | g], the remainders through |W| r."""
+    Wm, aW = W
+    m, n = len(xs), ev.n
+    X = arb_mat(m, 1, [x for x, _ in xs])
+    C = arb_mat(m, 1 + n, [v for _, f in xs for v in [f.c] + list(f.g)])
+    R = arb_mat(m, 1, [f.r for _, f in xs])
+    XZ, CZ, RZ = Wm * X, Wm * C, aW * R
     out = []
-    for i, row in enumerate(W):
-        X = b[i] if b is not None else arb(0)
-        c = b[i] if b is not None else arb(0)
-        g = [arb(0)] * ev.n
-        r = arb(0)
-        for w, (Xj, fj) in zip(row, xs):
-            if w == 0:
-                continue
-            X = X + w * Xj
-            c = c + w * fj.c
-            g = [gk + w * fk for gk, fk in zip(g, fj.g)]
-            r = r + abs(w) * fj.r
-        f = ev.normalise(c, g, r)
-        out.append((ev.meet(X, f), f))
+    for i in range(Wm.nrows()):
+        bi = b[i, 0] if b is not None else arb(0)
+        f = ev.normalise(CZ[i, 0] + bi, [CZ[i, 1 + k] for k in range(n)], RZ[i, 0])
+        out.append((ev.meet(XZ[i, 0] + bi, f), f))
     return out
 
 
@@ -45,10 +53,28 @@ def _tanh(ev, zs):
     return out_t, out_s
 
 
+_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _prepared(nf):
+    """Exact arb matrices of a network's weights (cached per NeuralFunction and precision)."""
+    key = flint.ctx.prec
+    hit = _CACHE.get(nf)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    hidden = [(_mats(W), arb_mat(len(b.reshape(-1)), 1, [float(x) for x in b.reshape(-1).tolist()]))
+              for W, b in nf.layers[:-1]]
+    WL_np, bL_np = nf.layers[-1]
+    prep = {"hidden": hidden, "WL": _mats(WL_np), "bL": arb_mat(1, 1, [float(bL_np.reshape(-1)[0])]),
+            "wl_row": [arb(float(w)) for w in WL_np.reshape(-1).tolist()],
+            "WT": [_transpose(W) for W, _ in nf.layers[:-1]]}
+    _CACHE[nf] = (key, prep)
+    return prep
+
+
 def mlp_forms(ev, nf, inputs) -> dict:
-    layers = [([[arb(float(w)) for w in row] for row in W.reshape(W.shape[0], -1).tolist()],
-               [arb(float(x)) for x in b.reshape(-1).tolist()]) for W, b in nf.layers]
-    hidden, (WL, bL) = layers[:-1], layers[-1]
+    P = _prepared(nf)
+    hidden, WL, bL, wl_row = P["hidden"], P["WL"], P["bL"], P["wl_row"]
     a = inputs
     ss = []
     for W, b in hidden:
@@ -56,19 +82,20 @@ def mlp_forms(ev, nf, inputs) -> dict:
         a, s = _tanh(ev, z)
         ss.append(s)
     V = _linear(ev, WL, bL, a)[0]
-    # backward
     L = len(hidden)
     d = []
-    for (Xs, fs), w in zip(ss[L - 1], WL[0]):
+    for (Xs, fs), w in zip(ss[L - 1], wl_row):
         f = ev.f_scale(fs, w)
         d.append((ev.meet(Xs * w, f), f))
     for k in range(L - 2, -1, -1):
-        WT = [list(col) for col in zip(*hidden[k + 1][0])]
-        q = _linear(ev, WT, None, d)
+        q = _linear(ev, P["WT"][k + 1], None, d)
         d = []
         for (Xs, fs), (Xq, fq) in zip(ss[k], q):
             f = ev.f_mul(fs, Xs, fq, Xq)
             d.append((ev.meet(imul(Xs, Xq), f), f))
-    WT0 = [list(col) for col in zip(*hidden[0][0])]
-    grad = _linear(ev, WT0, None, d)
+    grad = _linear(ev, P["WT"][0], None, d)
     return {"V": V, "grad": grad}
+
+
+def _transpose(W):
+    return _mats(W.reshape(W.shape[0], -1).T.copy())

@@ -51,8 +51,41 @@ def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
     return True, "leaves partition the root box"
 
 
-def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5) -> tuple[bool, dict]:
-    """Re-check ``certificate`` for ``ob``. Returns (ok, details) with details["failures"] listing problems."""
+def _check_leaves(args) -> list[str]:
+    """Failures among (leaf box, test) items; run in worker processes when ``jobs`` > 1."""
+    ob, items, bound, max_failures = args
+    fail: list[str] = []
+    bound_arb = _q(bound) if bound is not None else None
+    try:
+        for box, t in items:
+            lo, hi = list(box[0::2]), list(box[1::2])
+            ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
+            if t == 0:
+                if bound_arb is None:
+                    ok = False
+                else:
+                    X, _ = ev.eval(ob.goal)
+                    ok = X.is_finite() and bool(X <= bound_arb)
+            elif 1 <= t <= len(ob.region):
+                c = ob.region[t - 1]
+                X, _ = ev.eval(c.expr)
+                ok = X.is_finite() and ((c.lo is not None and bool(X < _q(Fraction(c.lo)))) or
+                                        (c.hi is not None and bool(X > _q(Fraction(c.hi)))))
+            else:
+                ok = False
+            if not ok:
+                fail.append(f"leaf {list(box)} fails its test {t}")
+                if len(fail) >= max_failures:
+                    break
+    finally:
+        flint.ctx.prec = 53
+    return fail
+
+
+def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5, jobs: int = 1) -> tuple[bool, dict]:
+    """Re-check ``certificate`` for ``ob``. Returns (ok, details) with details["failures"] listing problems.
+
+    ``jobs`` > 1 spreads the leaf checks over worker processes."""
     details: dict = {"obligation": ob.id, "leaves": 0, "failures": []}
     fail = details["failures"]
     try:
@@ -62,7 +95,7 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
             if certificate.get("obligation") != ob.id:
                 fail.append("certificate does not belong to this obligation")
                 return False, details
-            return recheck_product(ob, certificate, recheck_certificate)
+            return recheck_product(ob, certificate, lambda o, c: recheck_certificate(o, c, max_failures, jobs))
         if certificate.get("format") != "cvnl.bnb/1":
             fail.append("unknown certificate format")
             return False, details
@@ -88,30 +121,18 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
         details["cover"] = msg
         if not ok_cover:
             fail.append(msg)
-        bound_arb = _q(bound) if bound is not None else None
-        n = len(names)
-        for box, t in leaves.items():
-            details["leaves"] += 1
-            lo, hi = list(box[0::2]), list(box[1::2])
-            ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
-            if t == 0:
-                if bound_arb is None:
-                    ok = False
-                else:
-                    X, _ = ev.eval(ob.goal)
-                    ok = X.is_finite() and bool(X <= bound_arb)
-            elif 1 <= t <= len(ob.region):
-                c = ob.region[t - 1]
-                X, _ = ev.eval(c.expr)
-                ok = X.is_finite() and ((c.lo is not None and bool(X < _q(Fraction(c.lo)))) or
-                                        (c.hi is not None and bool(X > _q(Fraction(c.hi)))))
-            else:
-                ok = False
-            if not ok:
-                fail.append(f"leaf {list(box)} fails its test {t}")
-                if len(fail) >= max_failures:
-                    break
-        del n
+        items = list(leaves.items())
+        details["leaves"] = len(items)
+        if jobs > 1 and len(items) > 64:
+            from concurrent.futures import ProcessPoolExecutor
+            k = (len(items) + jobs - 1) // jobs
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                parts = pool.map(_check_leaves, [(ob, items[i:i + k], bound, max_failures) for i in range(0, len(items), k)])
+                for part in parts:
+                    fail.extend(part)
+            del fail[max_failures + 4:]
+        else:
+            fail.extend(_check_leaves((ob, items, bound, max_failures)))
     except (KeyError, TypeError, ValueError, IndexError) as e:
         fail.append(f"malformed certificate: {type(e).__name__}: {e}")
     finally:
