@@ -126,3 +126,21 @@ def test_min_value_and_nonempty_sublevel():
     r = min_value(V, (x, y), B11, {}, tol=1e-6)
     assert r.lower <= 0.2 <= r.upper and r.upper - r.lower <= 1e-6 and r.witness is not None
     assert r.upper < 0.21            # so {V <= 0.21} is certified non-empty by the witness
+
+
+def test_prove_many_and_sup_many_in_processes():
+    from cvnl_lang.verify.builtin import prove_many, sup_many
+    obs = [obligation(x ** 2 + y ** 2 - x * y, (x, y), B11, F(3) + k * M, oid=f"m{k}") for k in (1, 2)]
+    obs.append(obligation(x ** 2 + y ** 2 - x * y, (x, y), B11, F(2), oid="m3"))
+    res = prove_many(obs, jobs=2)
+    assert [r.status for r in res] == ["PROVED", "PROVED", "REFUTED"]
+    sres = sup_many([obligation(x * (1 - x) + 0 * y, (x, y), box_of((x, y), 0, 1), None)] * 2, 1e-4, jobs=2)
+    assert all(s.lower <= 0.25 <= s.upper for s in sres)
+
+
+def test_unsupported_expression_is_reported():
+    from cvnl_lang.verify.builtin import UnsupportedExpression
+    with pytest.raises(UnsupportedExpression):
+        prove(obligation(sp.gamma(x), (x, y), B11, F(1)))
+    with pytest.raises(UnsupportedExpression):
+        prove(obligation(x + sp.Symbol("S9.z", real=True), (x, y), B11, F(1)))
