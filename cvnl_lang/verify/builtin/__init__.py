@@ -35,6 +35,18 @@ Soundness argument
    excluded by the region (plus a small slack), its lower bound the certified lower enclosure at
    a confirmed-feasible point. The certificate records the leaves with bound = upper, so
    ``cvnl_lang.verify.arb.recheck_certificate`` re-establishes the upper bound independently.
+   Candidate witnesses are box centres and the box vertex the goal's linearisation points to;
+   either way the value is re-evaluated at the point with outward rounding.
+6. *Separable goals* (``separable``): c * prod_k phi_k(x_Gk) over a region whose constraints each
+   involve one group: sup <= max over the vertices of the certified factor ranges [L_k, U_k]
+   (the product is multilinear in the factor values), computed exactly in rationals; the
+   certificate (``cvnl.product/1``) holds the factor certificates and is re-checked likewise.
+
+Search order: ``prove`` is depth-first over batches of ``chunk`` boxes (memory stays bounded) and
+probes the centres of the ``probes`` boxes with the largest upper bounds; ``sup`` is best-first
+(largest upper bound first) -- the extreme-level helpers in ``levels`` are single ``sup`` calls,
+not bisections over yes/no questions. Splits bisect the longest edge normalised by the root box.
+Unsupported sympy constructs raise ``UnsupportedExpression`` (a ValueError) naming the node.
 """
 from __future__ import annotations
 
