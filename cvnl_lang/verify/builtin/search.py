@@ -185,7 +185,8 @@ def _sup_generic(ob: Obligation, tol: float, opt: VerifierOptions, t0: float | N
 
 
 def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupResult:
-    slack = tol / 8.0               # head-room so an independent re-check of ub <= upper is not razor-thin
+    # head-room so an independent re-check of ub <= upper is not razor-thin (none for tol = inf)
+    slack = tol / 8.0 if math.isfinite(tol) else 0.0
     q_lo, q_hi = ev.root_lo[None], ev.root_hi[None]
     goal, _c, miss = ev.enclose(q_lo, q_hi, refine_all=True)
     leaf_lo, leaf_hi, leaf_test = [], [], []
