@@ -38,17 +38,31 @@ def load_levels(path: str, system) -> dict:
 
 
 def further_outputs(ir, out_dir: Path, args) -> None:
-    """=== Extension point: further emit steps (derive, obligations, SMT-LIB, training scripts). ===
+    """The emit steps after ir.json: DIR/derivation.json (exact A, Q, P, Jacobians), the SMT-LIB files
+    of every obligation whose constants are known (``--levels`` or levels fixed in the model), and
+    one standalone training script per distinct subsystem with a neural candidate."""
+    from cvnl_lang.compiler.backends.smtlib.levels import compile_outputs
 
-    Each step reads ``ir`` (a SystemIR; ``args.levels_data`` holds validated --levels, or None)
-    and writes its files under ``out_dir``, atomically. Empty for now."""
-    return None
+    compile_outputs(ir, out_dir, getattr(args, "levels_data", None))
+    if any(ly.kind == "neural" for ly in ir.lyapunov):
+        from cvnl_lang.compiler.backends.training.emit import emit_training_scripts
+        jobs = emit_training_scripts(ir, out_dir)
+        print(f"wrote {len(jobs)} training script(s) under {out_dir / 'train'}", file=sys.stderr)
+
+
+def write_outputs(ir, out_dir: Path, args) -> None:
+    """ir.json and every further output of `cvnlc compile` (used by `cvnlc run` too)."""
+    from cvnl_lang.commands.fmt import write_atomically
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_atomically(out_dir / "ir.json", ir.dumps())
+    further_outputs(ir, out_dir, args)
 
 
 def run(args) -> int:
     import dataclasses
 
-    from cvnl_lang.commands.fmt import write_atomically
     from cvnl_lang.semantics import load_model
 
     system = load_model(args.file)
@@ -57,8 +71,6 @@ def run(args) -> int:
         system = dataclasses.replace(system, strategy=dataclasses.replace(system.strategy,
                                                                           levels=args.levels_data))
     out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_atomically(out_dir / "ir.json", system.dumps())
-    further_outputs(system, out_dir, args)
+    write_outputs(system, out_dir, args)
     print(f"wrote {out_dir / 'ir.json'}", file=sys.stderr)
     return 0

@@ -2,8 +2,8 @@
 
 The run record follows ``cvnl_lang.compiler.backends.smtlib.levels`` (``obligations_for_run``).
 Inner reach levels come from reach_direct (ineq3) queries, which are never looser than the gain
-route (ineq4 + ineq5), so ineq5 (``reach.<S>``) need not hold at those levels: it is left out
-rather than emitted as a claim nobody proved. Gains (ineq4) are emitted with the certified g_ij.
+route (ineq4 + ineq5), so ineq5 (``reach.<S>``) need not hold at those levels: steps are marked
+``"route": "direct"`` and no ineq5 file is emitted rather than a claim nobody proved. Gains (ineq4) are emitted with the certified g_ij.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ def run_record(outcome) -> dict:
         elif det.get("chosen") and det.get("chain") is not None:
             ch = det["chain"]
             kind = ch.kind
-            iters = [{"v": ch.levels[m], "c": ch.levels[m + 1],
+            iters = [{"v": ch.levels[m], "c": ch.levels[m + 1], "route": "direct",
                       "gains": {f"{t}.{s}": g for (t, s), g in ch.gains[m].items()}}
                      for m in range(len(ch.levels) - 1)]
             rec["quadratic" if kind == "quadratic" else "neural"] = iters
@@ -38,7 +38,14 @@ def run_record(outcome) -> dict:
     return rec
 
 
-def bound_obligations(ir, der, cands, outcome) -> dict[str, list]:
-    from cvnl_lang.compiler.backends.smtlib.levels import obligations_for_run
-    stages = obligations_for_run(ir, der, run_record(outcome), cands.get("neural"))
-    return {stage: [o for o in obs if not o.id.startswith("reach.")] for stage, obs in stages.items()}
+def record_json(outcome, eps) -> dict:
+    """bounds.json: the run record with exact rational text for every constant."""
+    def conv(x):
+        if isinstance(x, Fraction):
+            return str(x)
+        if isinstance(x, dict):
+            return {str(k): conv(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [conv(v) for v in x]
+        return x
+    return conv({"eps": str(Fraction(eps)), **run_record(outcome)})

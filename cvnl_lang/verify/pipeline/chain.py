@@ -72,6 +72,12 @@ def network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
     return res
 
 
+def qbox(ctx, n: str, level: Fraction) -> dict:
+    """Root box for a query over {xᵀP_n x <= level} ∩ box: the ellipsoid's exact bounding box."""
+    d = ctx.der.subsystems[n]
+    return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, n, d.symbols))
+
+
 def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
@@ -81,7 +87,7 @@ def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
         syms = d.symbols
         Vq = ctx.candidates["quadratic"][n].V
         frob2 = sp.Add(*[e ** 2 for e in d.P * d.Dg])
-        e = ctx.ledger.sup(query(f"local.{n}", "local", syms, box_of(ir, n, syms), [Constraint(Vq, None, c[n])],
+        e = ctx.ledger.sup(query(f"local.{n}", "local", syms, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
                                  frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}), ctx.gain_tol)
         if e.answer == "UNKNOWN":
             return LocalResult(False, c, None)
@@ -99,7 +105,7 @@ def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
         for id_, n, part in pieces:
             names_ = [n] if n else [t, s]
             syms = [x for m in names_ for x in der.subsystems[m].symbols]
-            box = {k: v for m in names_ for k, v in box_of(ir, m, der.subsystems[m].symbols).items()}
+            box = {k: v for m in names_ for k, v in qbox(ctx, m, c[m]).items()}
             region = [Constraint(ctx.candidates["quadratic"][m].V, None, c[m]) for m in names_]
             if part == 0:
                 continue
@@ -191,7 +197,7 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
         if all(v[n] <= target[n] for n in names):
             return ChainResult(True, kind, start, levels, gains_seq)
         boxes = {n: source_box(ctx, kind, n, v[n]) for n in names}
-        c, gains = {}, {}
+        c = {}
         for n in names:
             cand = ctx.candidates[kind][n]
             d = ctx.der.subsystems[n]
@@ -204,15 +210,10 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
                 extra_vars += left
                 extra_box.update({x: boxes[s][x] for x in left})
                 total = total + relaxed
-                if not left:  # gain g_ij (ineq4), recorded for the certificate
-                    g = ctx.ledger.sup(query(f"gain.{n}.{s}", "gain", syms, box, [Constraint(cand.V, None, v[n])],
-                                             relaxed, cand.functions, ctx.coupling_origin(n, s),
-                                             {"target": n, "source": s, "levels": [v[n], v[s]]}), ctx.gain_tol)
-                    if g.answer == "BOUNDED":
-                        gains[(n, s)] = Fraction(g.bound)
             variables = list(syms) + extra_vars
             region = [Constraint(cand.V, None, v[n]), Constraint(total, -ctx.eps, None)]
-            e = ctx.ledger.sup(query(f"reach_direct.{n}", "reach_direct", variables, {**box, **extra_box}, region,
+            # root box: the certified enclosure of {V_n <= v_n} (smaller than the subsystem's box)
+            e = ctx.ledger.sup(query(f"reach_direct.{n}", "reach_direct", variables, {**boxes[n], **extra_box}, region,
                                      cand.V, cand.functions, ctx.origin(n),
                                      {"subsystem": n, "outer": v[n], "kind": kind}), ctx.level_tol)
             if e.answer == "EMPTY":
@@ -224,7 +225,6 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
             if c[n] > v[n]:
                 return ChainResult(False, kind, start, levels, gains_seq, n,
                                    f"{n} does not contract: inner level {float(c[n]):.5g} > outer {float(v[n]):.5g}")
-        gains_seq.append(gains)
         progress = max(float((v[n] - c[n]) / v[n]) for n in names)
         levels.append(dict(c))
         v = c
@@ -232,3 +232,29 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
             return ChainResult(False, kind, start, levels, gains_seq, None, "the chain stalled")
     ok = all(v[n] <= target[n] for n in names)
     return ChainResult(ok, kind, start, levels, gains_seq, None, "" if ok else "iteration cap reached")
+
+
+def add_gains(ctx, res: ChainResult) -> None:
+    """Gains g_ij (ineq4) of every iteration of a certified chain, for the certificate and SMT files.
+    Computed once the chain is chosen (search attempts skip them): reach_direct does not need them."""
+    names = [s.name for s in ctx.ir.subsystems]
+    with ctx.ledger.recording() as rec:
+        res.gains = []
+        for v in res.levels[:-1]:
+            boxes = {n: source_box(ctx, res.kind, n, v[n]) for n in names}
+            gains = {}
+            for n in names:
+                cand = ctx.candidates[res.kind][n]
+                syms = ctx.der.subsystems[n].symbols
+                box = boxes[n]
+                for s, term in coupling_terms(ctx, res.kind, n):
+                    relaxed, left = relax_sources(term, boxes[s])
+                    if left:
+                        continue
+                    g = ctx.ledger.sup(query(f"gain.{n}.{s}", "gain", syms, box, [Constraint(cand.V, None, v[n])],
+                                             relaxed, cand.functions, ctx.coupling_origin(n, s),
+                                             {"target": n, "source": s, "levels": [v[n], v[s]]}), ctx.gain_tol)
+                    if g.answer == "BOUNDED":
+                        gains[(n, s)] = Fraction(g.bound)
+            res.gains.append(gains)
+    res.entries += rec.entries

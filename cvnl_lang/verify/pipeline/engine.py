@@ -10,16 +10,20 @@ through the sound verifier (the ledger), so a search mistake costs area, never s
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 from cvnl_lang.verify.pipeline import chain as chain_mod
 from cvnl_lang.verify.pipeline.estimate import ChainEstimator, bisect_uniform
+from cvnl_lang.verify.pipeline.ledger import Ledger
+from cvnl_lang.verify.pipeline.numeric import NumericVerifier
 from cvnl_lang.verify.pipeline.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
 from cvnl_lang.verify.pipeline.queries import box_of, query
 from cvnl_lang.compiler.obligation import Constraint
 
 SCALE_STEP = Fraction(1, 128)
+# estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
+ESTIMATE_MARGIN = Fraction(1, 50)
 
 
 @dataclass
@@ -79,24 +83,30 @@ def step0(ctx, kinds: list[str]) -> dict[str, dict[str, IsolatedLevels]]:
 
 
 def step1(ctx, iso_q: dict[str, IsolatedLevels]) -> StepRecord:
-    """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c."""
+    """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c.
+    The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure)."""
     t0 = time.perf_counter()
     base = {n: lv.inner for n, lv in iso_q.items()}
-    results = {}
+    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000)))
 
-    def ok(s):
+    def est_ok(s):
         key = Fraction(s).limit_denominator(1 << 20)
-        if key not in results:
-            results[key] = chain_mod.network_local(ctx, _scaled(base, key))
-        return results[key].ok
+        return chain_mod.network_local(est_ctx, _scaled(base, key * (1 + ESTIMATE_MARGIN))).ok
 
-    s = bisect_uniform(ok, 0.0, 1.0, float(SCALE_STEP))
-    if s is None:
-        return StepRecord("local", False, None, None, time.perf_counter() - t0, {"reason": "no scale gave Λp < 0"})
-    r = results[Fraction(s).limit_denominator(1 << 20)]
-    return StepRecord("local", True, r.p, Fraction(s).limit_denominator(1 << 20), time.perf_counter() - t0,
-                      {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                       "r_pair": {f"{t}.{s_}": v for (t, s_), v in r.r_pair.items()}, "entries": r.entries})
+    s_est = bisect_uniform(est_ok, 0.0, 1.0, float(SCALE_STEP))
+    s = Fraction(s_est).limit_denominator(1 << 20) if s_est is not None else SCALE_STEP
+    tried = []
+    while s > 0 and len(tried) < 8:
+        r = chain_mod.network_local(ctx, _scaled(base, s))
+        tried.append(s)
+        if r.ok:
+            return StepRecord("local", True, r.p, s, time.perf_counter() - t0,
+                              {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
+                               "r_pair": {f"{t}.{s_}": v for (t, s_), v in r.r_pair.items()}, "entries": r.entries,
+                               "tried": tried})
+        s = s - SCALE_STEP if s > 2 * SCALE_STEP else s / 2
+    return StepRecord("local", False, None, None, time.perf_counter() - t0,
+                      {"reason": "no scale gave Λp < 0", "tried": tried})
 
 
 def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str, Fraction], search: str,

@@ -1,46 +1,65 @@
 """Grid estimates of the reach chain, to steer level searches cheaply (never a proof).
 
-Per subsystem and candidate kind, V, ∇V·f and the coupling coefficients are evaluated once on a
-grid of the box; every chain iteration is then array arithmetic. The search picks start levels
+Per subsystem and candidate kind, V, ∇V·f and the coupling coefficients are evaluated together
+on a grid that follows the current sublevel set (its padded bounding box), so small sets are
+resolved as finely as large ones. The search picks start levels
 with these estimates; the pipeline then runs the chosen chain through the sound verifier, and
 only that run is certified (a failed certified run makes the search step back).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.verify.pipeline.numeric import _Compiled
 
-GRID_SIDE = 301
+GRID_SIDE = 161
+CONTRACTION_MARGIN = 2e-3
 
 
-@dataclass
-class SubsystemGrid:
-    name: str
-    X: np.ndarray            # (N, n) grid points
-    V: np.ndarray
-    Lf: np.ndarray           # ∇V·f_i
-    cell_area: float
+class _SubsystemModel:
+    """V, ∇V·f_i and the coefficients of every coupling into this subsystem, evaluated together
+    (one MLP pass) on grids that follow the current sublevel set."""
 
+    def __init__(self, ctx, kind: str, name: str, side: int):
+        d = ctx.der.subsystems[name]
+        cand = ctx.candidates[kind][name]
+        self.name, self.side = name, side
+        self.full = np.array([[float(st.lo), float(st.hi)] for st in ctx.ir.subsystem(name).states])
+        exprs = [cand.V, cand.lie_derivative(d.f)]
+        self.couplings = []  # (source, index of the term at x_j = 0, indices of its x_j coefficients)
+        for (t, s), cd in ctx.der.couplings.items():
+            if t != name:
+                continue
+            term = sp.Add(*[g * Gk for g, Gk in zip(cand.grad, list(cd.G))])
+            src = list(ctx.der.subsystems[s].symbols)
+            # Estimate only: a term that is not affine in x_j is linearised at x_j = 0 here; the
+            # certified run keeps such x_j as search variables.
+            k0 = len(exprs)
+            exprs.append(term.subs({x: 0 for x in src}))
+            exprs += [sp.diff(term, x).subs({y: 0 for y in src}) for x in src]
+            self.couplings.append((s, k0, list(range(k0 + 1, k0 + 1 + len(src)))))
+        ob = Obligation("estimate", "box", tuple(d.symbols), {}, tuple(Constraint(e) for e in exprs[1:]), exprs[0],
+                        None, functions=cand.functions)
+        self.compiled = _Compiled(ob)
 
-@dataclass
-class CouplingGrid:
-    target: str
-    source: str
-    a: np.ndarray            # term at x_j = 0
-    b: list[np.ndarray]      # coefficient of each source state (affine terms)
-    affine: bool
+    def evaluate(self, bbox: np.ndarray):
+        axes = [np.linspace(lo, hi, self.side) if hi > lo else np.array([lo]) for lo, hi in bbox]
+        mesh = np.meshgrid(*axes, indexing="ij")
+        X = np.stack([m.ravel() for m in mesh], axis=1)
+        return X, self.compiled.evaluate(X)
 
-
-def _eval(exprs, variables, functions, X) -> list[np.ndarray]:
-    """Each expression evaluated at the rows of X (numpy; neural functions by forward pass)."""
-    return [_Compiled(Obligation("estimate", "box", tuple(variables), {}, (), e, None, functions=functions))
-            .evaluate(X)[0] for e in exprs]
+    def bbox_of(self, X, mask, bbox) -> np.ndarray:
+        """Bounding box of the masked grid points, padded by one cell, inside the full box."""
+        if not mask.any():
+            return np.zeros_like(bbox)
+        pad = (bbox[:, 1] - bbox[:, 0]) / max(1, self.side - 1)
+        lo = np.maximum(X[mask].min(axis=0) - pad, self.full[:, 0])
+        hi = np.minimum(X[mask].max(axis=0) + pad, self.full[:, 1])
+        return np.stack([lo, hi], axis=1)
 
 
 class ChainEstimator:
@@ -48,61 +67,58 @@ class ChainEstimator:
         # slack: estimated inner levels are inflated by this fraction of the band, because grid
         # estimates undershoot the certified sups the real run will produce.
         self.ctx, self.kind, self.slack = ctx, kind, slack
-        self.grids: dict[str, SubsystemGrid] = {}
-        self.couplings: list[CouplingGrid] = []
-        for sub in ctx.ir.subsystems:
-            d = ctx.der.subsystems[sub.name]
-            cand = ctx.candidates[kind][sub.name]
-            axes = [np.linspace(float(st.lo), float(st.hi), side) for st in sub.states]
-            mesh = np.meshgrid(*axes, indexing="ij")
-            X = np.stack([m.ravel() for m in mesh], axis=1)
-            V, Lf = _eval([cand.V, cand.lie_derivative(d.f)], d.symbols, cand.functions, X)
-            vol = float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
-            self.grids[sub.name] = SubsystemGrid(sub.name, X, V, Lf, vol / X.shape[0])
-        for (t, s), cd in ctx.der.couplings.items():
-            cand = ctx.candidates[kind][t]
-            dt, ds = ctx.der.subsystems[t], ctx.der.subsystems[s]
-            term = sp.Add(*[g * Gk for g, Gk in zip(cand.grad, list(cd.G))])
-            src = list(ds.symbols)
-            affine = all(sp.diff(term, p, q) == 0 for p in src for q in src)
-            base = term.subs({x: 0 for x in src})
-            coeffs = [sp.diff(term, x) for x in src] if affine else []
-            X = self.grids[t].X
-            vals = _eval([base] + coeffs, dt.symbols, cand.functions, X)
-            self.couplings.append(CouplingGrid(t, s, vals[0], vals[1:], affine))
+        self.models = {s.name: _SubsystemModel(ctx, kind, s.name, side) for s in ctx.ir.subsystems}
+        self._cache: dict = {}
 
-    def source_box(self, name: str, level: float):
-        g = self.grids[name]
-        m = g.V <= level
-        if not m.any():
-            return np.zeros(g.X.shape[1]), np.zeros(g.X.shape[1])
-        return g.X[m].min(axis=0), g.X[m].max(axis=0)
+    def _eval(self, n, bbox):
+        key = (n, bbox.tobytes())
+        hit = self._cache.get(key)
+        if hit is None:
+            if len(self._cache) > 400:
+                self._cache.clear()
+            hit = self._cache[key] = self.models[n].evaluate(bbox)
+        return hit
+
+    def level_set(self, n: str, level: float, bbox: np.ndarray):
+        """Grid values on the bounding box of {V_n <= level} (found by refining from bbox)."""
+        m = self.models[n]
+        X, vals = self._eval(n, bbox)
+        bbox = m.bbox_of(X, vals[0] <= level, bbox)
+        X, vals = self._eval(n, bbox)
+        return X, vals, vals[0] <= level, bbox
 
     def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4) -> tuple[bool, list[dict]]:
-        names = list(self.grids)
+        names = list(self.models)
         v = {n: float(start[n]) for n in names}
         seq = [dict(v)]
         eps = float(self.ctx.eps)
+        bbox = {n: self.models[n].full.copy() for n in names}
         for _ in range(max_iter):
             if all(v[n] <= float(target[n]) for n in names):
                 return True, seq
-            boxes = {n: self.source_box(n, v[n]) for n in names}
-            total = {n: self.grids[n].Lf.copy() for n in names}
-            for cg in self.couplings:
-                lo, hi = boxes[cg.source]
-                mid, rad = (lo + hi) / 2, (hi - lo) / 2
-                add = cg.a.copy()
-                if cg.affine:
-                    for k, bk in enumerate(cg.b):
-                        add += bk * mid[k] + np.abs(bk) * rad[k]
-                total[cg.target] += add
+            evals, src = {}, {}
+            for n in names:
+                X, vals, mask, bbox[n] = self.level_set(n, v[n], bbox[n])
+                evals[n] = (X, vals, mask)
+                src[n] = self.models[n].bbox_of(X, mask, bbox[n])
             c = {}
             for n in names:
-                g = self.grids[n]
-                viol = (g.V <= v[n]) & (total[n] >= -eps)
+                X, vals, mask = evals[n]
+                total = vals[1].copy()
+                for s, ka, kb in self.models[n].couplings:
+                    mid, rad = (src[s][:, 0] + src[s][:, 1]) / 2, (src[s][:, 1] - src[s][:, 0]) / 2
+                    total += vals[ka]
+                    for k, idx in enumerate(kb):
+                        total += vals[idx] * mid[k] + np.abs(vals[idx]) * rad[k]
+                viol = mask & (total >= -eps)
                 if viol.any():
-                    est = max(float(g.V[viol].max()), 1e-12)
-                    c[n] = est + self.slack * (v[n] - est) if est < v[n] else est
+                    # the certified sup may exceed the grid maximum by the verifier's tolerance
+                    est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
+                    # a violating sliver at the top of the band is thinner than the grid: an estimate
+                    # this close to the outer level would not certify, so count it as no contraction
+                    if est >= v[n] * (1 - CONTRACTION_MARGIN):
+                        return False, seq
+                    c[n] = est + self.slack * (v[n] - est)
                 else:
                     c[n] = min(float(target[n]), v[n])
                 if c[n] > v[n]:
@@ -114,9 +130,11 @@ class ChainEstimator:
                 return False, seq
         return all(v[n] <= float(target[n]) for n in names), seq
 
-    def area(self, name: str, level) -> float:
-        g = self.grids[name]
-        return float(np.count_nonzero(g.V <= float(level))) * g.cell_area
+    def area(self, n: str, level) -> float:
+        m = self.models[n]
+        X, vals = self._eval(n, m.full)
+        vol = float(np.prod(m.full[:, 1] - m.full[:, 0]))
+        return vol * float(np.count_nonzero(vals[0] <= float(level))) / X.shape[0]
 
 
 def bisect_uniform(ok, lo: float = 0.0, hi: float = 1.0, step: float = 1 / 128) -> float | None:

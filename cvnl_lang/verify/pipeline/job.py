@@ -41,7 +41,9 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     verifier = verifier_for(ir.strategy, solver, timeout)
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
-    outcome = run_strategy(ir, der, cands, verifier, search=search)
+    with _progress(console) as on_event:
+        outcome = run_strategy(ir, der, cands, verifier, search=search, cache_dir=out_dir / "cache",
+                               on_event=on_event)
     eps = Fraction(ir.strategy.margin)
     ctx = Context(ir, der, cands, outcome.ledger, eps=eps, margin=eps)
     areas = {}
@@ -62,17 +64,62 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(outcome.result, EXIT_UNKNOWN)
 
 
+class _progress:
+    """A live status line: obligations decided so far by answer, and the one running now."""
+
+    def __init__(self, console):
+        self.console = console
+        self.counts: dict[str, int] = {}
+        self.t0 = time.perf_counter()
+
+    def __enter__(self):
+        try:
+            from rich.console import Console
+            self.console = self.console or Console(stderr=True)
+            self.status = self.console.status("starting")
+            self.status.start()
+        except Exception:  # no terminal features: stay quiet
+            self.status = None
+        return self.event
+
+    def event(self, what: str, ob) -> None:
+        if what != "running":
+            self.counts[what] = self.counts.get(what, 0) + 1
+        if self.status is not None:
+            done = ", ".join(f"{k.lower()} {v}" for k, v in sorted(self.counts.items()))
+            self.status.update(f"[{time.perf_counter() - self.t0:6.1f}s] {done or 'queued'} | running {ob.id}")
+
+    def __exit__(self, *exc):
+        if self.status is not None:
+            self.status.stop()
+        return False
+
+
+def _write_run_files(ir, cands, outcome, out_dir: Path) -> None:
+    """ir.json, bounds.json and weights/<S>.npz: what `cvnlc emit-smt RUN_DIR` re-reads."""
+    import numpy as np
+
+    from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
+    from cvnl_lang.verify.pipeline.bind import record_json
+
+    atomic_write_text(out_dir / "ir.json", ir.dumps())
+    atomic_write_text(out_dir / "bounds.json", json.dumps(record_json(outcome, ir.strategy.margin), indent=1) + "\n")
+    for n, cand in cands.get("neural", {}).items():
+        import io
+        nf = next(iter(cand.functions.values()))
+        buf = io.BytesIO()
+        np.savez(buf, **{f"{k}{i}": a for i, (W, b) in enumerate(nf.layers) for k, a in (("W", W), ("b", b))})
+        atomic_write_bytes(out_dir / "weights" / f"{n}.npz", buf.getvalue())
+
+
 def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
     """SMT-LIB files of the obligations the certificate rests on (paper forms at the final levels)."""
-    from cvnl_lang.compiler.backends.smtlib.emit import emit_obligations
-    from cvnl_lang.fsutil import atomic_write_text
-    from cvnl_lang.verify.pipeline.bind import bound_obligations
+    from cvnl_lang.compiler.backends.smtlib.levels import emit_for_run
+    from cvnl_lang.verify.pipeline.bind import record_json
 
+    _write_run_files(ir, cands, outcome, Path(out_dir))
     if outcome.result != "certified":
         return
-    stages = bound_obligations(ir, der, cands, outcome)
-    index = {}
-    for stage, obs in stages.items():
-        emit_obligations(obs, Path(out_dir) / "smt" / stage)
-        index[stage] = [o.id for o in obs]
-    atomic_write_text(Path(out_dir) / "smt" / "index.json", json.dumps(index, indent=1) + "\n")
+    record = json.loads(json.dumps(record_json(outcome, ir.strategy.margin)))
+    paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=cands.get("neural"))
+    say(f"  wrote {len(paths)} SMT-LIB files under {out_dir}/smt")

@@ -8,12 +8,15 @@ levels/bounds), so a level search that revisits a level reuses the earlier answe
 from __future__ import annotations
 
 import hashlib
+import json
 import time
+from pathlib import Path
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
 from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.fsutil import atomic_write_text
 
 
 def _frac_text(x) -> str | None:
@@ -85,7 +88,12 @@ def _jsonable(x):
 class Ledger:
     """Decides queries/obligations through a verifier and remembers every answer."""
 
-    def __init__(self, verifier, tol: float = 1e-4):
+    def __init__(self, verifier, tol: float = 1e-4, cache_dir=None, on_event=None):
+        # cache_dir: a content-addressed store of answers (one JSON file per obligation digest), so a
+        # killed run resumes and an edited model recomputes only the obligations whose content changed.
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.on_event = on_event or (lambda *a: None)
+        self.cached = 0
         self.verifier = verifier
         self.tol = tol
         self.entries: list[Entry] = []
@@ -109,6 +117,28 @@ class Ledger:
                 return False
         return _Rec()
 
+    def _load(self, key: str, ob: Obligation) -> Entry | None:
+        if self.cache_dir is None:
+            return None
+        path = self.cache_dir / f"{key}.json"
+        try:
+            d = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        if d.get("solver") != getattr(self.verifier, "name", "builtin"):
+            return None
+        e = Entry(d["id"], d["kind"], d["query"], d["answer"], d["bound"], d["lower"], d["time_s"], d["leaves"],
+                  d["origin"], d.get("solver", "builtin"), d.get("meta", {}), d.get("certificate"), ob)
+        self.cached += 1
+        self._memo[key] = e
+        self.entries.append(e)
+        return e
+
+    def _store(self, key: str, e: Entry) -> None:
+        if self.cache_dir is None or e.answer == "UNKNOWN":  # unknowns are retried on the next run
+            return
+        atomic_write_text(self.cache_dir / f"{key}.json", json.dumps(e.to_json(with_leaves=True)))
+
     def _touch(self, e: Entry) -> Entry:
         for r in self._recorders:
             r.append(e)
@@ -123,6 +153,10 @@ class Ledger:
         if key in self._memo:
             self.hits += 1
             return self._touch(self._memo[key])
+        hit = self._load(key, ob)
+        if hit is not None:
+            return self._touch(hit)
+        self.on_event("running", ob)
         t0 = time.perf_counter()
         res = self.verifier.sup(ob, tol if tol is not None else self.tol)
         dt = time.perf_counter() - t0
@@ -137,6 +171,8 @@ class Ledger:
                   self._origin(ob), meta=dict(ob.meta), certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
         self.entries.append(e)
+        self._store(key, e)
+        self.on_event(e.answer, ob)
         return self._touch(e)
 
     def prove(self, ob: Obligation) -> Entry:
@@ -144,6 +180,10 @@ class Ledger:
         if key in self._memo:
             self.hits += 1
             return self._touch(self._memo[key])
+        hit = self._load(key, ob)
+        if hit is not None:
+            return self._touch(hit)
+        self.on_event("running", ob)
         t0 = time.perf_counter()
         res = self.verifier.prove(ob)
         dt = time.perf_counter() - t0
@@ -154,4 +194,6 @@ class Ledger:
                   certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
         self.entries.append(e)
+        self._store(key, e)
+        self.on_event(e.answer, ob)
         return self._touch(e)

@@ -6,7 +6,7 @@ only increase Λ's entries (r_ij upward, λmax(P_i) upward, λmin(P_i) and λmin
 Off-diagonal entries are >= 0 (Λ is Metzler), so for p > 0, Λ_true p <= Λ_bound p entrywise, and
 Λ_bound p < 0 implies the proposition's hypothesis. The check itself uses Fractions only.
 
-p is found by an LP (maximise Σ p_i / c_i subject to Λp <= -τ·c, 0 < p <= c), then rounded to
+p is found by an LP (maximise t with p_i >= t c_i, Λp <= -τ·c, 0 < p <= c: a balanced p), then rounded to
 rationals and re-checked exactly; a Perron-style fallback p = (-Λ)^{-1} c scaled into [0, c] is
 tried when the LP is unavailable or its rounded answer fails the exact check.
 """
@@ -60,11 +60,16 @@ def find_p(lam: list[list[Fraction]], c: list[Fraction]) -> list[Fraction] | Non
     candidates: list[np.ndarray] = []
     try:
         from scipy.optimize import linprog
+        # variables (p_1..p_n, t): maximise t (+ a little of Σ p_i/c_i) with p_i >= t c_i, so the
+        # local set is balanced across subsystems (the reach chain has to reach every p_i).
+        obj = np.concatenate([-1e-3 / cf, [-1.0]])
+        A_bal = np.hstack([-np.eye(n), cf[:, None]])          # t c_i - p_i <= 0
         for tau in (1e-6, 1e-9, 0.0):
-            res = linprog(-1.0 / cf, A_ub=L, b_ub=-tau * cf, bounds=[(1e-12 * ci, ci) for ci in cf],
-                          method="highs")
+            A = np.vstack([np.hstack([L, np.zeros((n, 1))]), A_bal])
+            b = np.concatenate([-tau * cf, np.zeros(n)])
+            res = linprog(obj, A_ub=A, b_ub=b, bounds=[(1e-12 * ci, ci) for ci in cf] + [(0, 1)], method="highs")
             if res.status == 0:
-                candidates.append(res.x)
+                candidates.append(res.x[:n])
     except (ImportError, ValueError):
         pass
     try:  # Perron-style: -Λ nonsingular M-matrix => (-Λ)^{-1} >= 0, so p = (-Λ)^{-1} c > 0 decreases

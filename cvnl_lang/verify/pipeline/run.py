@@ -32,11 +32,12 @@ def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
     return kinds
 
 
-def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", tol: float = 1e-4) -> Outcome:
+def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", tol: float = 1e-4,
+                 cache_dir=None, on_event=None) -> Outcome:
     t_all = time.perf_counter()
     st = ir.strategy
     eps = Fraction(st.margin)
-    ledger = Ledger(verifier, tol=tol)
+    ledger = Ledger(verifier, tol=tol, cache_dir=cache_dir, on_event=on_event)
     ctx = engine.Context(ir, der, candidates, ledger, eps=eps, margin=eps)
     kinds = [k for k in candidate_kinds(st.steps) if k in candidates]
     timings, notes, steps = {}, [], []
@@ -108,4 +109,8 @@ def _better(ctx, kind, uni, best):
         return None
     chosen = max(options, key=lambda s: total_area(ctx, kind, s.levels))
     chosen.detail["chosen"] = True
+    from cvnl_lang.verify.pipeline.chain import add_gains
+    t = time.perf_counter()
+    add_gains(ctx, chosen.detail["chain"])
+    chosen.detail["gains_s"] = time.perf_counter() - t
     return chosen

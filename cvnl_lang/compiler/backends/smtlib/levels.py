@@ -15,6 +15,8 @@ A finished verification (``emit_for_run``) is a record of every constant it cert
      "isolated": {...LEVELS.json shape...},              # optional: the isolated certificates
      "local": {"levels": {"S1": c1, ...}, "r": {"S1": r11, "S1.S9": r19, ...}},
      "quadratic": [{"c": {...}, "v": {...}, "gains": {"S1.S9": g19, ...}}, ...],    # reach steps, in order
+                                                        # (a step with "route": "direct" certified its inner
+                                                        #  levels by ineq3 alone: no ineq5 files for it)
      "neural_incl": {"S1": [c1_V, c2_P], ...},
      "neural": [{"c": {...}, "v": {...}, "gains": {...}}, ...]}
 
@@ -147,7 +149,8 @@ def _reach_step(ir, der, cands: Mapping[str, Candidate], step: Mapping, eps) -> 
         gsum = None
         if all(f"{sub}.{s}" in gains for s in srcs):
             gsum = sum((O.exact(gains[f"{sub}.{s}"]) for s in srcs), Fraction(0))
-        obs.append(O.reach(ir, der, cands[sub], c[sub], v[sub], gsum, eps))
+        if step.get("route", "both") != "direct":  # "direct": inner levels came from ineq3 alone
+            obs.append(O.reach(ir, der, cands[sub], c[sub], v[sub], gsum, eps))
         obs.append(O.reach_direct(ir, der, cands[sub], {s: cands[s] for s in srcs}, c[sub], v[sub],
                                   {s: v[s] for s in srcs}, eps))
         obs.extend(O.box(ir, der, cands[sub], v[sub]))
