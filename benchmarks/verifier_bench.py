@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from fractions import Fraction
@@ -55,7 +56,7 @@ def vdp(x):
     return torch.stack([-x[:, 1], x[:, 0] - MU * (1 - x[:, 0] ** 2) * x[:, 1]], 1)
 
 
-def train_stand_in(seed: int = 0, seconds: float = 45.0):
+def train_stand_in(seed: int = 0, seconds: float = 90.0, steps_max: int = 1500):
     """STAND-IN training (not the project's trainer): W = tanh(alpha * int |x|^2 dt) data + Zubov residual."""
     torch.manual_seed(seed)
     alpha, dt, steps = 0.1, 0.02, 1000
@@ -75,7 +76,7 @@ def train_stand_in(seed: int = 0, seconds: float = 45.0):
     xd = x0.float()
     t0 = time.perf_counter()
     it = 0
-    while time.perf_counter() - t0 < seconds and it < 3000:
+    while time.perf_counter() - t0 < seconds and it < steps_max:   # fixed steps: deterministic
         xc = ((torch.rand(512, 2) * 2 - 1) * torch.tensor(BOX)).requires_grad_(True)
         v = net(xc)[:, 0]
         g, = torch.autograd.grad(v.sum(), xc, create_graph=True)
@@ -95,7 +96,7 @@ def main(argv=None) -> int:
                     help="inner level (default: above max V on |x| = 0.3 and above every sampled point of the "
                          "disc |x| <= 0.3 where dV.f > -eps)")
     ap.add_argument("--recheck", action="store_true", help="also time the arb re-check of the band certificate")
-    ap.add_argument("--train-seconds", type=float, default=45.0)
+    ap.add_argument("--train-seconds", type=float, default=90.0, help="safety cap on the stand-in's 1500 steps")
     ap.add_argument("--save-weights", help="write the net used to this .npz file")
     ap.add_argument("--profile", action="store_true", help="cProfile the band prove")
     args = ap.parse_args(argv)
@@ -105,6 +106,7 @@ def main(argv=None) -> int:
     else:
         t = time.perf_counter()
         layers, iters = train_stand_in(seconds=args.train_seconds)
+        torch.set_num_threads(1)
         label = f"STAND-IN net trained here ({iters} Adam steps, {time.perf_counter() - t:.1f} s)"
     print(f"net: {label}")
     if args.save_weights:
@@ -151,7 +153,14 @@ def main(argv=None) -> int:
     bnd = min_on_box_boundary(V, (x1, x2), box, fns, tol=1e-3, options=opts)
     t_bnd = time.perf_counter() - t
     t = time.perf_counter()
-    lev = inf_level_violating(V, lie, (x1, x2), box, fns, c1f, EPS, tol=1e-3, options=opts)
+    for _attempt in range(4):
+        lev = inf_level_violating(V, lie, (x1, x2), box, fns, c1f, EPS, tol=1e-3, options=opts)
+        if args.c1 is not None or lev.empty or lev.lower > 2 * float(c1f) or not math.isfinite(lev.upper):
+            break
+        # the decrease condition still fails just above c1 (the net's bad neighbourhood of the origin
+        # reaches further): move the inner level above that violation and search again
+        c1f = Fraction(max(2 * float(c1f), 1.5 * lev.upper)).limit_denominator(10**6)
+        print(f"violation just above c1; c1 -> {float(c1f):.6f}")
     t_lev = time.perf_counter() - t
     print(f"min V on box boundary in [{bnd.lower:.6f}, {bnd.upper:.6f}]  ({t_bnd:.2f} s)")
     print(f"inf violating level in [{lev.lower:.6f}, {lev.upper:.6f}] empty={lev.empty}  ({t_lev:.2f} s, "
