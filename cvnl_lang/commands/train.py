@@ -54,6 +54,7 @@ def run(args) -> int:
     ir = load_ir(path)
     out = Path(args.out) if args.out else (path if path.is_dir() else path.with_suffix(""))
     overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
+    _note_ignored_settings(ir, args.preset, overrides)
     paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
                       preset=args.preset)
     if args.json:
@@ -62,6 +63,17 @@ def run(args) -> int:
         for sub, p in sorted(paths.items(), key=lambda kv: [int(t) if t.isdigit() else t for t in _split(kv[0])]):
             print(f"{sub}: {p}")
     return 0
+
+
+def _note_ignored_settings(ir, preset, overrides) -> None:
+    """Say so when the fast preset sets aside the model's paper-style training budget."""
+    import sys
+    from cvnl_lang.compiler.backends.training.emit import plan_jobs
+    ignored = sorted({k for _, _, _, settings in plan_jobs(ir, preset=preset, overrides=overrides or None)
+                      for k in settings["ignored"]})
+    if ignored:
+        print(f"note: the fast training preset uses its own {', '.join(ignored)}; the model's values apply "
+              "with --preset paper", file=sys.stderr)
 
 
 def _split(name: str) -> list[str]:
