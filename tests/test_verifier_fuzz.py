@@ -55,7 +55,8 @@ def test_mlp_value_and_lie_enclosures(hidden, seed):
                         {"V_S1": nf})
         ev = Evaluator(ob)
         lo, hi = _boxes(rng, B // 2, 2)
-        goal, cons, _ = ev.enclose(lo, hi, refine_all=True)
+        # the second network is enclosed by the affine pass alone (no interval intersection)
+        goal, cons, _ = ev.enclose(lo, hi, refine_all=True, skip_interval=rep == 1)
         pts = _points(lo, hi, rng)
         v, gr = mlp_value_grad(nf, pts.reshape(-1, 2))
         x1, x2 = pts.reshape(-1, 2)[:, 0], pts.reshape(-1, 2)[:, 1]
@@ -87,7 +88,7 @@ def test_polynomial_vector_field_enclosures(n, seed):
         ob = obligation(outs[0], syms, box_of(syms, -3, 3), 0, tuple(Constraint(e, hi=0) for e in outs[1:]))
         ev = Evaluator(ob)
         lo, hi = _boxes(rng, B, n, (3.0,) * n)
-        goal, cons, _ = ev.enclose(lo, hi, refine_all=True)
+        goal, cons, _ = ev.enclose(lo, hi, refine_all=True, skip_interval=rep == 1)
         pts = _points(lo, hi, rng)
         for enc, e in zip([goal] + cons, outs):
             assert _contains(enc, _np_eval(e, syms, pts), tol=1e-11)
@@ -111,6 +112,8 @@ def test_elementary_enclosures(k):
     ev = Evaluator(ob)
     B = int(3_000 * FUZZ_SCALE)
     lo, hi = _boxes(rng, B, 2, (3.0, 3.0))
-    goal, _, _ = ev.enclose(lo, hi, refine_all=True)
     pts = _points(lo, hi, rng)
-    assert _contains(goal, _np_eval(e, (x, y), pts), tol=1e-11)
+    vals = _np_eval(e, (x, y), pts)
+    for skip in (False, True):
+        goal, _, _ = ev.enclose(lo, hi, refine_all=True, skip_interval=skip)
+        assert _contains(goal, vals, tol=1e-11)

@@ -44,6 +44,8 @@ def a_range(a: Aff, h) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def intersect(i, j):
+    if i is None:             # no interval enclosure computed: the form's range alone
+        return j
     lo, hi = torch.maximum(i[0], j[0]), torch.minimum(i[1], j[1])
     empty = lo > hi           # impossible mathematically; keep the interval enclosure then
     return torch.where(empty, i[0], lo), torch.where(empty, i[1], hi)
@@ -196,17 +198,17 @@ def a_mlp(layers, x: Aff, st: dict, h) -> dict:
     a = x
     for k, (W, b) in enumerate(hidden):
         z = a_linear(W, b, a, hv)
-        Xz = intersect(st["z"][k], a_range(z, hv))
+        Xz = intersect(st["z"][k] if st else None, a_range(z, hv))
         t, s = a_tanh_sech2(z, Xz, hv)
         out["s"].append(s)
-        out["Xs"].append(intersect(st["s"][k], a_range(s, hv)))
+        out["Xs"].append(intersect(st["s"][k] if st else None, a_range(s, hv)))
         a = t
     V = a_linear(WL, bL, a, hv)
     L = len(hidden)
     d = a_scale(out["s"][L - 1], WL[0], hv)
     for k in range(L - 2, -1, -1):
         q = a_linear(hidden[k + 1][0].T.contiguous(), None, d, hv)
-        Xq = intersect(st["q"][k], a_range(q, hv))
+        Xq = intersect(st["q"][k] if st else None, a_range(q, hv))
         d = a_mul(out["s"][k], q, out["Xs"][k], Xq, hv)
     grad = a_linear(hidden[0][0].T.contiguous(), None, d, hv)
     return {"V": V, "grad": grad}
@@ -219,8 +221,12 @@ def _pick(a: Aff, k: int) -> Aff:
 def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int], forms_out: list | None = None):
     """Refined enclosures (lo, hi) of the nodes in ``want`` over the boxes [lo, hi] ([B, n]).
 
-    ``ivals``/``istates`` are the interval pass results for the same boxes; if ``forms_out`` is a
-    list, the affine forms of the ``want`` nodes are appended to it."""
+    ``ivals``/``istates`` are the interval pass results for the same boxes (None: skip the
+    intersection with them; every enclosure is then the form's own range, equally rigorous);
+    if ``forms_out`` is a list, the affine forms of the ``want`` nodes are appended to it."""
+    if ivals is None:
+        ivals = [None] * len(prog.nodes)
+        istates = {}
     B, n = lo.shape
     m, h = mid_rad(lo, hi)
     forms: list = []
@@ -233,7 +239,8 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
             g[:, nd.data] = 1.0
             f = Aff(m[:, nd.data], g, torch.zeros(B, dtype=lo.dtype))
         elif op == "const":
-            cm, cr = mid_rad(ivals[i][0], ivals[i][1])
+            clo, chi = torch.full((B,), nd.data[0], dtype=lo.dtype), torch.full((B,), nd.data[1], dtype=lo.dtype)
+            cm, cr = mid_rad(clo, chi)
             f = Aff(cm, torch.zeros((B, n), dtype=lo.dtype), cr)
         elif op == "add":
             f = a_add(forms[A[0]], forms[A[1]], h)
@@ -247,7 +254,7 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
             Xa = X[A[0]]
             fa = forms[A[0]]
             pos, neg = Xa[0] >= 0, Xa[1] <= 0
-            fb = from_interval(ivals[i])
+            fb = from_interval(iv.i_abs(Xa))
             fb = Aff(fb.c, torch.zeros((B, n), dtype=lo.dtype), fb.r)
             sel = lambda p, q, r_: torch.where(pos.unsqueeze(-1) if p.dim() == 2 else pos, p,
                                                torch.where(neg.unsqueeze(-1) if p.dim() == 2 else neg, q, r_))
@@ -255,7 +262,7 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
         elif op == "mlp":
             x = Aff(torch.stack([forms[j].c for j in A], 1), torch.stack([forms[j].g for j in A], 1),
                     torch.stack([forms[j].r for j in A], 1))
-            mstates[i] = a_mlp(weights[i], x, istates[i], h)
+            mstates[i] = a_mlp(weights[i], x, istates.get(i), h)
             forms.append(None), X.append(None)
             continue
         elif op == "mlp_out":

@@ -60,13 +60,24 @@ class Evaluator:
     def n(self) -> int:
         return len(self.variables)
 
-    def enclose(self, lo: torch.Tensor, hi: torch.Tensor, refine_all: bool = False, want_grad: bool = False):
+    def enclose(self, lo: torch.Tensor, hi: torch.Tensor, refine_all: bool = False, want_grad: bool = False,
+                skip_interval: bool = False):
         """(goal (lo, hi), [constraint (lo, hi)...], region_miss_code) for boxes [B, n].
 
         Interval pass for all boxes; the affine pass for those the interval pass did not close
         (``refine_all``: every box not dropped by the region, as sup needs tight upper bounds).
         ``want_grad`` adds a 4th value: the goal's affine slope per box (zeros where not refined),
-        used only to pick candidate witness points."""
+        used only to pick candidate witness points. ``skip_interval``: affine pass only (cheaper
+        when the interval filter closes nothing, as for small boxes). ``self.interval_closed``
+        counts the boxes the interval pass alone closed (a hint for the search)."""
+        if skip_interval:
+            forms: list = []
+            outs = affine.eval_affine(self.prog, self.weights, lo, hi, None, None, self.prog.outputs, forms)
+            miss = self._miss(outs[1:], lo.shape[0])
+            self.interval_closed = None
+            if want_grad:
+                return outs[0], outs[1:], miss, forms[0].g
+            return outs[0], outs[1:], miss
         vals, states = interval.eval_intervals(self.prog, self.weights, lo, hi)
         outs = [vals[k] for k in self.prog.outputs]
         miss = self._miss(outs[1:], lo.shape[0])
@@ -75,6 +86,7 @@ class Evaluator:
         else:
             todo = (miss == 0) & ~(outs[0][1] <= self.bound_dn)
         idx = torch.nonzero(todo).squeeze(1)
+        self.interval_closed = lo.shape[0] - idx.numel()
         slope = torch.zeros_like(lo)
         if idx.numel():
             forms: list = []

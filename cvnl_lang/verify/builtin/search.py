@@ -120,6 +120,7 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
     pending = 1
     leaf_lo, leaf_hi, leaf_test = [], [], []
     processed = 0
+    skip_iv = False      # skip the interval filter while it closes (almost) nothing
 
     def result(status, **kw):
         leaves = sum(x.shape[0] for x in leaf_lo)
@@ -139,7 +140,11 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
         stack_lo, stack_hi = [lo[:-take]] if take < lo.shape[0] else [], [hi[:-take]] if take < lo.shape[0] else []
         lo, hi = lo[-take:], hi[-take:]
         processed += take
-        goal, _cons, miss = ev.enclose(lo, hi)
+        goal, _cons, miss = ev.enclose(lo, hi, skip_interval=skip_iv)
+        if ev.interval_closed is not None:
+            skip_iv = ev.interval_closed < 0.02 * take and take >= 256
+        else:
+            skip_iv = (processed // take) % 8 != 0    # re-test the filter's usefulness now and then
         closed_goal = goal[1] <= ev.bound_dn
         closed = closed_goal | (miss > 0)
         if closed.any():
