@@ -202,6 +202,7 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
         q_ub = goal[1]
     lower, witness, pruned_max = -math.inf, None, -math.inf
     processed, reason, converged = 1, None, False
+    batches = 0
     while True:
         upper_now = max(float(q_ub.max()) if q_ub.numel() else -math.inf, pruned_max)
         if q_ub.numel() == 0 or upper_now + slack - lower <= tol:
@@ -225,7 +226,12 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
         lo, hi = ev.split(q_lo[top], q_hi[top])
         q_lo, q_hi, q_ub = q_lo[keep], q_hi[keep], q_ub[keep]
         processed += lo.shape[0]
-        goal, _c, miss, slope = ev.enclose(lo, hi, refine_all=True, want_grad=True)
+        # the interval intersection matters for big boxes; once boxes are small, every 4th batch
+        # keeps it (so it is re-tested) and the others use the affine pass alone
+        batches += 1
+        small = bool((((hi - lo) / ev.scale).max(1).values < 1e-2).all())
+        goal, _c, miss, slope = ev.enclose(lo, hi, refine_all=True, want_grad=True,
+                                           skip_interval=small and batches % 4 != 0)
         # candidate witnesses: box centres and the vertex the goal's linearisation points to
         centres = torch.cat([(lo + hi) * 0.5, torch.where(slope > 0, hi, torch.where(slope < 0, lo, (lo + hi) * 0.5))])
         gv, feas = ev.point_values(centres)
