@@ -187,6 +187,16 @@ def main(argv=None) -> int:
     print(f"band prove: {r.status} in {band_s:.3f} s, {r.boxes_processed} boxes, {r.leaves} leaves, "
           f"{bps:.0f} boxes/s {r.reason or ''}")
     import os
+    # raw throughput: one batch of 8192 small boxes inside the box, both passes (CPU time)
+    from cvnl_lang.verify.builtin.evaluator import Evaluator
+    ev = Evaluator(ob)
+    gen = torch.Generator().manual_seed(0)
+    centre = (torch.rand(8192, 2, generator=gen, dtype=torch.float64) * 2 - 1) * torch.tensor(BOX, dtype=torch.float64)
+    half = torch.tensor(BOX, dtype=torch.float64) * 2e-3
+    tc = time.process_time()
+    ev.enclose(centre - half, centre + half, refine_all=True)
+    batch_bps = 8192 / max(time.process_time() - tc, 1e-9)
+    print(f"batch throughput: {batch_bps:.0f} boxes/s (8192 boxes, interval + affine, CPU time)")
     if args.recheck and r.certificate is not None:
         from cvnl_lang.verify.arb import recheck_certificate
         t = time.perf_counter()
@@ -194,7 +204,8 @@ def main(argv=None) -> int:
         print(f"arb re-check of {det['leaves']} leaves: {'ok' if ok else 'REJECTED'} in {time.perf_counter() - t:.1f} s")
     print(f"band prove CPU time {band_cpu:.3f} s (one torch thread; load average {os.getloadavg()[0]:.1f})")
     print(json.dumps({"boxes_per_s": round(bps, 1), "band_certify_s": round(band_s, 3),
-                      "band_certify_cpu_s": round(band_cpu, 3), "status": r.status,
+                      "band_certify_cpu_s": round(band_cpu, 3), "batch_boxes_per_s_cpu": round(batch_bps, 1),
+                      "status": r.status,
                       "c1": float(c1f), "c2": float(c2f), "level_search_s": round(t_lev + t_bnd, 3),
                       "net": "weights" if args.weights else "stand-in"}))
     return 0 if r.status == "PROVED" else 2
