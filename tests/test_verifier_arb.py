@@ -69,10 +69,13 @@ def _tamper(cert, how):
         c["tests"][goal_leaves[-1]] = 1
     elif how == "shrink_root":
         c["root"][0][0] += 0.5
+    elif how == "foreign_leaves":   # leaves of some other tree: the replay must stop quickly
+        c["leaves"] = [[0.1 * k, 0.1 * k + 1e-9, 0.0, 1e-9] for k in range(len(c["leaves"]))]
     return c
 
 
-@pytest.mark.parametrize("how", ["drop_leaf", "widen_leaf", "lower_bound", "relabel_test", "shrink_root"])
+@pytest.mark.parametrize("how", ["drop_leaf", "widen_leaf", "lower_bound", "relabel_test", "shrink_root",
+                                 "foreign_leaves"])
 def test_recheck_fails_on_tampered_certificate(neural_case, how):
     ob, cert = neural_case
     bad = _tamper(cert, how)

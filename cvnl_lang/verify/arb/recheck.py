@@ -27,7 +27,7 @@ MAX_DEPTH = 400
 
 def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
     scale = [(h - l) if h > l else 1.0 for l, h in zip(root_lo, root_hi)]
-    used = 0
+    used = splits = 0
     stack = [(tuple(root_lo), tuple(root_hi), 0)]
     while stack:
         lo, hi, depth = stack.pop()
@@ -35,6 +35,9 @@ def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
         if key in leaves:
             used += 1
             continue
+        splits += 1
+        if splits > len(leaves):   # a bisection tree with L leaves has L - 1 internal boxes
+            return False, "the leaves do not form a bisection tree of the root box"
         if depth > MAX_DEPTH:
             return False, f"box {key} is neither a leaf nor split within depth {MAX_DEPTH}"
         widths = [(h - l) / s for l, h, s in zip(lo, hi, scale)]
