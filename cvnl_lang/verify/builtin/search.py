@@ -107,7 +107,7 @@ def _prove_separable(ob: Obligation, split, opt: VerifierOptions, t0: float) -> 
             cert = s.certificate
             if cert is not None and not s.empty:
                 cert = dict(cert, bound=f"{bound.numerator}/{bound.denominator}")
-            return ProofResult("PROVED", leaves=0, certificate=cert if opt.certificate else None, **done)
+            return ProofResult("PROVED", leaves=s.leaves, certificate=cert if opt.certificate else None, **done)
         if s.witness is not None and math.isfinite(s.lower) and Fraction(s.lower) > bound:
             return ProofResult("REFUTED", counterexample=s.witness, counterexample_value=s.lower, **done)
         if time.perf_counter() - t0 > opt.time_limit_s or processed >= opt.max_boxes or tol < 1e-12:
