@@ -19,6 +19,12 @@ def build_report(ctx, outcome) -> dict:
     for kind, per in outcome.isolated.items():
         outer = {n: per[n].outer for n in names if per[n].ok}
         areas = area_table(ctx, kind, outer) if kind in ctx.candidates else {}
+        if kind == "polynomial":
+            claimed = {n: _lv(ctx.candidates[kind][n].data.get("claimed_level")) for n in names}
+            if any(v is not None for v in claimed.values()):
+                rows.append({"step": "SDP claim (polynomial, not a proof)", "scale": None, "levels": claimed,
+                             "area": {}, "total_area": None,
+                             "wall_s": sum(ctx.candidates[kind][n].data.get("sdp_time_s") or 0 for n in names)})
         rows.append({"step": f"isolated({kind})", "scale": None, "levels": {n: _lv(per[n].outer) for n in names},
                      "inner_levels": {n: _lv(per[n].inner) for n in names},
                      "area": areas, "total_area": sum(areas.values()) if areas else None,

@@ -30,19 +30,20 @@ class NumericSup:
     meta: dict = field(default_factory=dict)
 
 
-def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh"):
-    """V(X) and ∇V(X) for a tanh MLP with a linear 1-output final layer; X: (N, n)."""
-    h = X
-    jac = np.broadcast_to(np.eye(X.shape[1]), (X.shape[0], X.shape[1], X.shape[1]))  # dh/dx
+def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh", need_grad: bool = True):
+    """V(X) and ∇V(X) (None unless need_grad) for a tanh MLP with a linear 1-output final layer;
+    the gradient by one reverse pass (the output is a scalar)."""
+    h, acts = X, []
     for W, b in layers[:-1]:
-        z = h @ W.T + b
-        a = np.tanh(z)
-        d = 1.0 - a * a
-        jac = d[:, :, None] * np.einsum("ij,njk->nik", W, jac)
-        h = a
+        h = np.tanh(h @ W.T + b)
+        acts.append(h)
     Wf, bf = layers[-1]
     v = (h @ Wf.T + bf)[:, 0]
-    g = np.einsum("j,njk->nk", Wf[0], jac)
+    if not need_grad:
+        return v, None
+    g = np.broadcast_to(Wf[0], (X.shape[0], Wf.shape[1]))
+    for (W, _b), a in zip(reversed(layers[:-1]), reversed(acts)):
+        g = (g * (1.0 - a * a)) @ W
     return v, g
 
 
@@ -68,6 +69,8 @@ class _Compiled:
             for old, new in ordered:
                 e = e.xreplace({old: new})
             plain.append(e)
+        used = set().union(*[e.free_symbols for e in plain]) if plain else set()
+        self.needs_grad = {name for name, k, sym in self.neural_syms if k is not None and sym in used}
         self.args = list(ob.variables) + [s for _, _, s in self.neural_syms]
         self.funcs = [sp.lambdify(self.args, e, modules="numpy") for e in plain]
 
@@ -79,7 +82,7 @@ class _Compiled:
             if name not in cache:
                 fn = self.ob.functions[name]
                 Xi = X[:, [var_index[x] for x in fn.inputs]]
-                cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation)
+                cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation, need_grad=name in self.needs_grad)
             v, g = cache[name]
             cols.append(v if k is None else g[:, k])
         out = []

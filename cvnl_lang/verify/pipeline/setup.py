@@ -32,6 +32,15 @@ def build_candidates(ir, der, weights_dir: Path | None = None, out_dir: Path | N
                 poly[n] = polynomial_candidate(der, n, terms)
     if len(poly) == len(names):
         cands["polynomial"] = poly
+    elif any(ly.kind == "sos" for ly in ir.lyapunov):
+        # SOS candidates come from semidefinite programming: a numerical claim, re-verified soundly
+        # by the same steps as every other candidate.
+        from cvnl_lang.sos.model import polynomial_candidates
+        sos, results = polynomial_candidates(ir, der, progress=True)
+        for n, cand in sos.items():
+            cand.data["claimed_level"] = results[n].claimed_level
+            cand.data["sdp_time_s"] = results[n].time_s
+        cands["polynomial"] = sos
     wants_neural = any(ly.kind in ("neural", "weights") for ly in ir.lyapunov)
     if wants_neural:
         wdir = find_weights_dir(ir, weights_dir, out_dir)

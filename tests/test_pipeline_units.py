@@ -1,0 +1,58 @@
+"""Unit checks of the pipeline's pure parts: Λ and p in exact arithmetic, numeric MLP gradients,
+rational square roots, separable sums."""
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+
+from cvnl_lang.verify.pipeline.chain import split_by_groups, sqrt_upper
+from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, check_decrease, find_p, is_certified
+from cvnl_lang.verify.pipeline.numeric import mlp_value_grad
+
+
+def test_find_p_returns_an_exactly_checked_decreasing_vector():
+    lam = [[Fraction(-1), Fraction(1, 2)], [Fraction(1, 3), Fraction(-1)]]
+    c = [Fraction(1), Fraction(2)]
+    p = find_p(lam, c)
+    assert p is not None and is_certified(lam, p, c)
+    assert all(v < 0 for v in check_decrease(lam, p))
+
+
+def test_find_p_refuses_when_minus_lambda_is_not_an_m_matrix():
+    assert find_p([[Fraction(-1), Fraction(2)], [Fraction(2), Fraction(-1)]], [Fraction(1), Fraction(1)]) is None
+
+
+def test_lambda_follows_gain1_and_gain2():
+    b = SubsystemBounds(lam_min_Q=Fraction(1), lam_min_P=Fraction(1, 2), lam_max_P=Fraction(2))
+    lam = build_lambda(["A", "B"], {"A": b, "B": b}, {"A": Fraction(1, 10), "B": Fraction(0)},
+                       {("A", "B"): Fraction(1, 20)})
+    assert lam[0][0] == Fraction(-1, 2) + 2 * (Fraction(1, 10) + Fraction(1, 20)) / Fraction(1, 2)
+    assert lam[0][1] == Fraction(1, 20) / Fraction(1, 2)
+    assert lam[1][0] == 0 and lam[1][1] == Fraction(-1, 2)
+
+
+def test_sqrt_upper_is_an_upper_bound():
+    for x in (Fraction(2), Fraction(1, 3), Fraction(10 ** 12 + 1, 7), Fraction(0)):
+        r = sqrt_upper(x)
+        assert r * r >= x and float(r) - float(x) ** 0.5 < 1e-9 * max(1.0, float(x) ** 0.5)
+
+
+def test_split_by_groups():
+    a, b, c, d = sp.symbols("a b c d", real=True)
+    parts = split_by_groups(sp.expand(3 * a ** 2 + a * b + 2 * c * d + 1), [[a, b], [c, d]])
+    assert parts == [3 * a ** 2 + a * b + 1, 2 * c * d]
+    assert split_by_groups(a * c, [[a, b], [c, d]]) is None
+
+
+def test_mlp_gradient_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    layers = [(rng.normal(size=(7, 2)), rng.normal(size=7)), (rng.normal(size=(5, 7)), rng.normal(size=5)),
+              (rng.normal(size=(1, 5)), rng.normal(size=1))]
+    X = rng.normal(size=(200, 2))
+    v, g = mlp_value_grad(layers, X)
+    h = 1e-6
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        fd = (mlp_value_grad(layers, X + e, need_grad=False)[0] - mlp_value_grad(layers, X - e, need_grad=False)[0]) / (2 * h)
+        assert np.max(np.abs(fd - g[:, k])) < 1e-6
