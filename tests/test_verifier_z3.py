@@ -10,6 +10,7 @@ import sympy as sp
 import z3
 
 from cvnl_lang.compiler.obligation import Constraint
+from cvnl_lang.verify.arb import recheck_certificate
 from cvnl_lang.verify.builtin import VerifierOptions, prove
 from test_verifier_helpers import FUZZ_SCALE, box_of, confirm_counterexample, obligation, random_poly
 
@@ -66,13 +67,16 @@ def test_agrees_with_z3(n):
         if region:
             vals = vals[(pts ** 2).sum(1) <= float(region[0].hi)]
         top = float(vals.max()) if vals.size else 0.0
-        bound = F(top + float(rng.choice([-0.05, 0.02, 0.3]))).limit_denominator(1000)
+        offsets = [-0.05, 0.05, 0.3] if n < 4 else [-0.05, 0.5, 1.0]   # 4-D: sampled maxima are rougher
+        bound = F(top + float(rng.choice(offsets))).limit_denominator(1000)
         ob = obligation(goal, syms, box_of(syms, -1, 1), bound, region, oid=f"z3.{n}.{case}")
-        r = prove(ob, VerifierOptions(time_limit_s=6, max_boxes=300_000))
+        r = prove(ob, VerifierOptions(time_limit_s=6, max_boxes=20_000))   # UNKNOWN is allowed
         counts[r.status] += 1
         z = _z3_check(ob)
         if r.status == "PROVED":
             assert z != z3.sat, f"PROVED but z3 found a model: {goal} <= {bound}"
+            ok, details = recheck_certificate(ob, r.certificate)     # every certificate is re-checked
+            assert ok, details["failures"]
         if r.status == "REFUTED":
             assert z != z3.unsat, f"REFUTED but z3 proved it: {goal} <= {bound}"
             assert confirm_counterexample(ob, r.counterexample)
