@@ -13,9 +13,16 @@ def add_arguments(p):
     p.add_argument("--solver", choices=["builtin", "dreal"], help="override the model's solver")
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true", help="skip plots")
+    p.add_argument("--jobs", type=int, help="worker processes for independent obligations")
+    p.add_argument("--scheduler", help="send obligations to a Dask cluster at this address (tcp://HOST:PORT)")
 
 
 def run(args) -> int:
     from cvnl_lang.verify.pipeline.job import verify_model
+    executor = None
+    if args.scheduler:
+        from cvnl_lang.verify.executors import DaskExecutor
+        executor = DaskExecutor(args.scheduler)
     return verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
-                        search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots)
+                        search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
+                        jobs=args.jobs, executor=executor)

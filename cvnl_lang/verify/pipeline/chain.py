@@ -197,7 +197,7 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
         if all(v[n] <= target[n] for n in names):
             return ChainResult(True, kind, start, levels, gains_seq)
         boxes = {n: source_box(ctx, kind, n, v[n]) for n in names}
-        c = {}
+        queries = []
         for n in names:
             cand = ctx.candidates[kind][n]
             d = ctx.der.subsystems[n]
@@ -213,9 +213,10 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
             variables = list(syms) + extra_vars
             region = [Constraint(cand.V, None, v[n]), Constraint(total, -ctx.eps, None)]
             # root box: the certified enclosure of {V_n <= v_n} (smaller than the subsystem's box)
-            e = ctx.ledger.sup(query(f"reach_direct.{n}", "reach_direct", variables, {**boxes[n], **extra_box}, region,
-                                     cand.V, cand.functions, ctx.origin(n),
-                                     {"subsystem": n, "outer": v[n], "kind": kind}), ctx.level_tol)
+            queries.append(query(f"reach_direct.{n}", "reach_direct", variables, {**boxes[n], **extra_box}, region,
+                                 cand.V, cand.functions, ctx.origin(n), {"subsystem": n, "outer": v[n], "kind": kind}))
+        c = {}
+        for n, e in zip(names, ctx.ledger.sup_many(queries, ctx.level_tol)):  # independent: may run in parallel
             if e.answer == "EMPTY":
                 c[n] = min(target[n], v[n])
             elif e.answer == "BOUNDED":

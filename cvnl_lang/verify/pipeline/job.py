@@ -19,7 +19,7 @@ def load_ir(path: Path):
 
 
 def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
-                 console=None, ir=None) -> int:
+                 console=None, ir=None, jobs=None, executor=None) -> int:
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
@@ -38,7 +38,7 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     cands = build_candidates(ir, der, weights, out_dir, require_neural=any(
         s == "reach(neural)" for s in ir.strategy.steps))
     search = search or ir.strategy.options.get("level_search", "both")
-    verifier = verifier_for(ir.strategy, solver, timeout)
+    verifier = verifier_for(ir.strategy, solver, timeout, jobs=jobs, executor=executor)
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
     with _progress(console) as on_event:

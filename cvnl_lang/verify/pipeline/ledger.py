@@ -159,7 +159,9 @@ class Ledger:
         self.on_event("running", ob)
         t0 = time.perf_counter()
         res = self.verifier.sup(ob, tol if tol is not None else self.tol)
-        dt = time.perf_counter() - t0
+        return self._touch(self._record_sup(key, ob, res, time.perf_counter() - t0))
+
+    def _record_sup(self, key: str, ob: Obligation, res, dt: float) -> Entry:
         if getattr(res, "empty", False):
             answer, upper = "EMPTY", None
         elif res.upper is None or res.upper != res.upper or res.upper == float("inf"):
@@ -173,7 +175,30 @@ class Ledger:
         self.entries.append(e)
         self._store(key, e)
         self.on_event(e.answer, ob)
-        return self._touch(e)
+        return e
+
+    def sup_many(self, obs: list[Obligation], tol: float | None = None) -> list[Entry]:
+        """``sup`` of independent queries; the verifier may decide the unanswered ones in parallel
+        (``verifier.sup_many``: a process pool, or a Dask cluster)."""
+        tol = tol if tol is not None else self.tol
+        keys = [obligation_key(ob) for ob in obs]
+        todo = [i for i, (k, ob) in enumerate(zip(keys, obs)) if k not in self._memo and self._load(k, ob) is None]
+        many = getattr(self.verifier, "sup_many", None)
+        if many is not None and len(todo) > 1:
+            for i in todo:
+                self.on_event("running", obs[i])
+            t0 = time.perf_counter()
+            results = many([obs[i] for i in todo], tol)
+            dt = (time.perf_counter() - t0) / len(todo)
+            for i, res in zip(todo, results):
+                self._record_sup(keys[i], obs[i], res, dt)
+        out = []
+        for k, ob in zip(keys, obs):
+            if k in self._memo:
+                out.append(self._touch(self._memo[k]))
+            else:
+                out.append(self.sup(ob, tol))
+        return out
 
     def prove(self, ob: Obligation) -> Entry:
         key = obligation_key(ob)

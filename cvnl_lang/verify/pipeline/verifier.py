@@ -9,8 +9,11 @@ from __future__ import annotations
 class BuiltinVerifier:
     name = "builtin"
 
-    def __init__(self, timeout_s: float = 60.0, max_boxes: int | None = None):
+    def __init__(self, timeout_s: float = 60.0, max_boxes: int | None = None, jobs: int = 1, executor=None):
         from cvnl_lang.verify.builtin import VerifierOptions
+        # jobs > 1: independent queries go to a pool of worker processes (one torch thread each);
+        # executor: any object with sup_many(obs, tol, options), e.g. a Dask-backed one.
+        self.jobs, self.executor = int(jobs), executor
         kw = {"time_limit_s": float(timeout_s)}
         if max_boxes is not None:
             kw["max_boxes"] = int(max_boxes)
@@ -20,16 +23,26 @@ class BuiltinVerifier:
         from cvnl_lang.verify.builtin import sup
         return sup(ob, tol, self.options)
 
+    def sup_many(self, obs, tol):
+        if self.executor is not None:
+            return self.executor.sup_many(obs, tol, self.options)
+        from cvnl_lang.verify.builtin import sup, sup_many
+        if self.jobs <= 1:
+            return [sup(o, tol, self.options) for o in obs]
+        return sup_many(obs, tol, min(self.jobs, len(obs)), self.options)
+
     def prove(self, ob):
         from cvnl_lang.verify.builtin import prove
         return prove(ob, self.options)
 
 
-def verifier_for(strategy, override: str | None = None, timeout: float | None = None):
+def verifier_for(strategy, override: str | None = None, timeout: float | None = None, jobs: int | None = None,
+                 executor=None):
     solver = override or strategy.solver
     t = timeout if timeout is not None else float(strategy.options.get("timeout", 60))
     if solver == "builtin":
-        return BuiltinVerifier(t, strategy.options.get("max_boxes"))
+        j = jobs if jobs is not None else int(strategy.options.get("jobs", 1))
+        return BuiltinVerifier(t, strategy.options.get("max_boxes"), jobs=j, executor=executor)
     if solver == "dreal":
         from cvnl_lang.verify.pipeline.dreal_verifier import DrealVerifier
         return DrealVerifier(timeout=t, delta=strategy.delta)
