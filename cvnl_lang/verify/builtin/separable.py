@@ -77,8 +77,9 @@ def detect(ob: Obligation) -> Split | None:
             return None          # a non-numeric constant factor or a foreign symbol
         fsyms.append(s)
     for c in ob.region:
-        if not join(sorted(_symbols(c.expr), key=str)):
-            return None
+        cs = _symbols(c.expr)
+        if not cs or not join(sorted(cs, key=str)):
+            return None          # a constant constraint or a foreign symbol: use the generic search
     comps: dict = {}
     for f, s in zip(factors, fsyms):
         comps.setdefault(find(next(iter(s))), []).append(f)
