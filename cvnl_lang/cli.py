@@ -25,6 +25,7 @@ COMMANDS = {
     "emit-smt": ("cvnl_lang.commands.emit_smt", "write the SMT-LIB files of a finished verification"),
     "check-smt": ("cvnl_lang.commands.check_smt", "run an external SMT solver on emitted files"),
     "simulate": ("cvnl_lang.commands.simulate", "simulate the network from inside and outside the certified set"),
+    "generate": ("cvnl_lang.commands.generate", "write a generated network model (random Van der Pol or power network)"),
 }
 
 EPILOG = """exit codes:
