@@ -47,3 +47,22 @@ def test_cli_train_compiled_dir_and_errors(tmp_path, capsys):
     assert main(["train", str(tmp_path)]) == 3  # a directory without ir.json
     assert "without ir.json" in capsys.readouterr().err
     assert main(["train", str(d), "--epochs", "0"]) == 3
+
+
+def test_a_failing_script_is_a_diagnostic(tmp_path):
+    from dataclasses import replace
+
+    import pytest
+
+    from cvnl_lang.compiler.ir import Bin, Num, Var
+    from cvnl_lang.diagnostics import ModelError
+    ir = toy2_neural()
+    b = ir.subsystem("B")
+    shifted = replace(b, equations={"z": Bin("+", Var("B", "z"), Num("1"))})  # z' = z + 1: no equilibrium at 0
+    ir = replace(ir, subsystems=(ir.subsystem("A"), shifted))
+    with pytest.raises(ModelError) as e:
+        train_all(ir, tmp_path, jobs=2, progress=False)
+    d = e.value.diagnostics
+    assert [x.code for x in d] == ["E330"] and "training B failed" in d[0].message
+    assert any("not an equilibrium" in n for n in d[0].notes)
+    assert (tmp_path / "weights" / "A.pt").is_file()  # the other job still finished
