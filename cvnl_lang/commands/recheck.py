@@ -14,7 +14,7 @@ HELP = "re-check a certificate independently (arb ball arithmetic)"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("cert", help="certificate bundle (JSON, format cvnl.recheck/1)")
+    parser.add_argument("cert", help="a verification output directory, its certificate.json, or a cvnl.recheck/1 bundle")
     parser.add_argument("--json", action="store_true", help="print the per-obligation details as JSON")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes for the leaf checks (default 1)")
 
@@ -26,6 +26,9 @@ def _fail(msg: str):
 def run(args) -> int:
     from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation, recheck_certificate
     from cvnl_lang.verify.arb.bundle import bundle_items
+    import os
+    if os.path.isdir(args.cert):
+        args.cert = os.path.join(args.cert, "certificate.json")
     try:
         with open(args.cert, encoding="utf-8") as f:
             data = json.load(f)
@@ -34,6 +37,13 @@ def run(args) -> int:
         _fail(f"cannot read certificate file {args.cert}: {e}")
     reports, all_ok = [], True
     for k, item in enumerate(items):
+        if item.get("obligation") is None or item.get("certificate") is None:
+            all_ok = False
+            reports.append({"id": item.get("id"), "ok": False, "leaves": 0,
+                            "failures": ["no serialised obligation or leaf certificate to re-check"]})
+            if not args.json:
+                print(f"{item.get('id')}: REJECTED (nothing to re-check)")
+            continue
         try:
             ob = deserialize_obligation(item["obligation"])
             cert = item["certificate"]

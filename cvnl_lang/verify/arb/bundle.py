@@ -37,8 +37,13 @@ def write_bundle(path: str, pairs) -> None:
 
 
 def bundle_items(data) -> list:
+    """Items of a bundle, a bare list, or a pipeline certificate.json (``cvnl_certificate``: every
+    obligation it rests on; one without a leaf certificate is kept, and then fails the re-check)."""
     if isinstance(data, list):
         return data
+    if isinstance(data, dict) and "cvnl_certificate" in data:
+        return [{"obligation": o.get("obligation"), "certificate": o.get("certificate"), "id": o.get("id")}
+                for o in data.get("obligations", [])]
     if isinstance(data, dict) and isinstance(data.get("items"), list):
         return data["items"]
     raise ValueError("expected a cvnl.recheck/1 object or a list of {obligation, certificate} items")

@@ -145,6 +145,17 @@ def ellipsoid_box(P: sp.Matrix, syms, level: Fraction, full: dict) -> dict:
     return out
 
 
+def source_states(ctx) -> set:
+    """State symbols that some coupling reads from its source subsystem."""
+    cached = getattr(ctx, "_source_states", None)
+    if cached is None:
+        cached = set()
+        for (t, s), cd in ctx.der.couplings.items():
+            cached |= set(ctx.der.subsystems[s].symbols) & set().union(*[e.free_symbols for e in cd.G])
+        object.__setattr__(ctx, "_source_states", cached)
+    return cached
+
+
 def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
     """A certified box enclosing {x in box_j : V_j(x) <= level}."""
     d = ctx.der.subsystems[name]
@@ -153,8 +164,12 @@ def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
     cand = ctx.candidates[kind][name]
     if kind == "quadratic":
         return ellipsoid_box(d.P, syms, level, full)
+    used = source_states(ctx)
     out = {}
     for k, s in enumerate(syms):
+        if s not in used:  # no coupling reads this state: the subsystem's box is enough
+            out[s] = full[s]
+            continue
         bounds = []
         for sign in (1, -1):
             e = ctx.ledger.sup(query(f"srcbox.{kind}.{name}.{s.name.split('.')[-1]}{'+' if sign > 0 else '-'}",
