@@ -1,0 +1,86 @@
+"""The Dask executor: obligations pickle and round-trip, and a two-worker LocalCluster (loopback
+only) gives the same certificate as the local executor on a small generated network."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from cvnl_lang.generate import vdp_network  # noqa: E402
+from cvnl_lang.verify.executors import DaskExecutor, check_round_trip, local_cluster  # noqa: E402
+
+
+class SpyExecutor:
+    """Runs sup_many locally and keeps every batch it was given."""
+
+    def __init__(self):
+        self.batches = []
+
+    def sup_many(self, obs, tol, options):
+        from cvnl_lang.verify.builtin import sup
+        self.batches.append((list(obs), tol, options))
+        return [sup(o, tol, options) for o in obs]
+
+
+def _certificate_core(out_dir):
+    cert = json.loads((out_dir / "certificate.json").read_text())
+    steps = [{k: s.get(k) for k in ("name", "ok", "levels", "scale")} for s in cert["steps"]]
+    answers = sorted((o["id"], o["answer"], o.get("bound")) for o in cert["obligations"])
+    return cert["result"], cert["region"], steps, answers
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    path = tmp_path_factory.mktemp("net") / "vdp4.net"
+    path.write_text(vdp_network(4, seed=1))
+    return path
+
+
+@pytest.fixture(scope="module")
+def local_run(model, tmp_path_factory):
+    from cvnl_lang.verify.pipeline.job import verify_model
+    out = tmp_path_factory.mktemp("local")
+    spy = SpyExecutor()
+    rc = verify_model(model, out, plots=False, executor=spy)
+    return rc, out, spy
+
+
+def test_obligations_round_trip_through_pickle(local_run):
+    rc, _, spy = local_run
+    assert rc == 0
+    obs = [o for batch, _, _ in spy.batches for o in batch]
+    assert len(obs) >= 4
+    check_round_trip(obs)
+    # what a worker receives is what the local run decided on: same goal, region and weights
+    import cloudpickle
+    for ob in obs[:8]:
+        copy = cloudpickle.loads(cloudpickle.dumps(ob))
+        assert copy.id == ob.id and copy.goal == ob.goal and copy.bound == ob.bound
+        assert [(c.expr, c.lo, c.hi) for c in copy.region] == [(c.expr, c.lo, c.hi) for c in ob.region]
+
+
+def test_two_worker_cluster_gives_the_local_certificate(model, local_run, tmp_path):
+    from cvnl_lang.verify.builtin import sup
+    from cvnl_lang.verify.pipeline.job import verify_model
+    rc_local, out_local, spy = local_run
+    with local_cluster(n_workers=2) as executor:
+        assert executor.workers() == 2
+        # one batch, query by query: the worker's answer is the local one
+        batch, tol, options = spy.batches[0]
+        remote = executor.sup_many(batch, tol, options)
+        for ob, r in zip(batch, remote):
+            here = sup(ob, tol, options)
+            assert (r.upper, r.lower, r.empty) == (here.upper, here.lower, here.empty), ob.id
+        out = tmp_path / "dask"
+        rc = verify_model(model, out, plots=False, executor=executor)
+    assert rc == rc_local == 0
+    assert _certificate_core(out) == _certificate_core(out_local)
+
+
+def test_unreachable_scheduler_is_a_tool_diagnostic():
+    from cvnl_lang.diagnostics import ToolMissing
+    with pytest.raises(ToolMissing) as e:
+        DaskExecutor("tcp://127.0.0.1:9", connect_timeout_s=2)
+    assert e.value.diagnostics[0].code == "E411"
