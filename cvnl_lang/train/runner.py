@@ -34,12 +34,13 @@ def job_is_current(job: TrainingJob, weights_dir: Path) -> bool:
 
 
 class _Progress:
-    """rich bars when asked for and available, silence otherwise."""
+    """rich bars on a terminal; one line per finished job when stderr is not one; or silence."""
 
     def __init__(self, enabled: bool, jobs: list[TrainingJob]):
         self.bars = None
         self.lock = threading.Lock()
-        if not enabled:
+        self.lines = enabled and not sys.stderr.isatty()
+        if not enabled or self.lines:
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
         self.bars = Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(),
@@ -59,6 +60,15 @@ class _Progress:
             self.bars.stop()
 
     def update(self, job: TrainingJob, event: dict) -> None:
+        if self.lines:
+            kind = event.get("event")
+            if kind in ("done", "skipped", "failed"):
+                what = {"done": lambda: f"trained (held-out residual {event['residual_holdout']:.2e}, "
+                                        f"data MSE {event['data_mse_holdout']:.2e}, {event['seconds']:.0f} s)",
+                        "skipped": lambda: "unchanged, skipped", "failed": lambda: "FAILED"}[kind]()
+                with self.lock:
+                    print(f"{', '.join(job.subsystems)}: {what}", file=sys.stderr, flush=True)
+            return
         if self.bars is None:
             return
         with self.lock:
@@ -122,7 +132,7 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
     planned = emit_training_scripts(ir, out_dir, preset=preset, overrides=overrides)
     events = log if log is not None else []
     todo = []
-    with _Progress(progress and sys.stderr.isatty(), planned) as bars:
+    with _Progress(progress, planned) as bars:
         for job in planned:
             if job_is_current(job, weights_dir):
                 events.append({"event": "skipped", "job": job.name})
