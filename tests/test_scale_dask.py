@@ -8,6 +8,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from cvnl_lang.cli import main  # noqa: E402
 from cvnl_lang.generate import vdp_network  # noqa: E402
 from cvnl_lang.verify.executors import DaskExecutor, check_round_trip, local_cluster  # noqa: E402
 
@@ -63,7 +64,6 @@ def test_obligations_round_trip_through_pickle(local_run):
 
 def test_two_worker_cluster_gives_the_local_certificate(model, local_run, tmp_path):
     from cvnl_lang.verify.builtin import sup
-    from cvnl_lang.verify.pipeline.job import verify_model
     rc_local, out_local, spy = local_run
     with local_cluster(n_workers=2) as executor:
         assert executor.workers() == 2
@@ -73,8 +73,11 @@ def test_two_worker_cluster_gives_the_local_certificate(model, local_run, tmp_pa
         for ob, r in zip(batch, remote):
             here = sup(ob, tol, options)
             assert (r.upper, r.lower, r.empty) == (here.upper, here.lower, here.empty), ob.id
+        # the whole run through `cvnlc verify --scheduler ADDRESS` (a client of its own)
         out = tmp_path / "dask"
-        rc = verify_model(model, out, plots=False, executor=executor)
+        address = executor.client.scheduler.address
+        assert address.startswith("tcp://127.0.0.1:")
+        rc = main(["verify", str(model), "-o", str(out), "--no-plots", "--scheduler", address])
     assert rc == rc_local == 0
     assert _certificate_core(out) == _certificate_core(out_local)
 

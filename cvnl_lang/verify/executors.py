@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import pickle
+import weakref
 
 from cvnl_lang.diagnostics import Diagnostic, ToolMissing
 
@@ -77,6 +78,8 @@ class DaskExecutor:
                     E_SCHEDULER, f"cannot reach the Dask scheduler at {address}: {type(e).__name__}: {e}",
                     hint="start one with `dask scheduler` and workers with `dask worker ADDRESS`")) from None
             self._owns_client = True
+            # `cvnlc verify --scheduler` never calls close(): disconnect when the executor goes away
+            self._finalizer = weakref.finalize(self, self.client.close)
 
     def _run(self, fn, obs, *args) -> list:
         obs = list(obs)
@@ -102,7 +105,7 @@ class DaskExecutor:
 
     def close(self) -> None:
         if self._owns_client:
-            self.client.close()
+            self._finalizer()  # closes the client once, however often close() is called
 
     def __enter__(self):
         return self
