@@ -5,7 +5,8 @@
 
 Trains the vdp10 (density 3) subsystems from freshly emitted scripts (a fresh output directory,
 so nothing is skipped; the trajectory data cache is shared between presets) and ends with one
-JSON line. Losses are on held-out points: 20,000 fresh collocation points for the residual, 1,000
+JSON line. "cpu" is the script's own process time, the figure to compare on a busy machine.
+Losses are on held-out points: 20,000 fresh collocation points for the residual, 1,000
 fresh trajectories for the data MSE. Run it on an otherwise idle machine for timings: each
 script uses one torch thread, --jobs of them at a time.
 """
@@ -40,7 +41,8 @@ def run_job(job, out: Path, cache: Path) -> dict:
     meta = json.loads((out / f"{job.subsystems[0]}.json").read_text())
     f = meta["final_losses"]
     return {"job": job.name, "subsystems": job.subsystems, "wall_s": round(wall, 1),
-            "train_s": round(meta["seconds"], 1), "residual_holdout": f["residual_holdout"],
+            "train_s": round(meta["seconds"], 1), "cpu_s": round(meta.get("cpu_seconds", float("nan")), 1),
+            "residual_holdout": f["residual_holdout"],
             "data_mse_holdout": f["data_mse_holdout"], "boundary_holdout": f["boundary_holdout"],
             "w_at_origin": f["w_at_origin"], "weights": str(out / f"{job.subsystems[0]}.pt")}
 
@@ -73,7 +75,7 @@ def main() -> int:
             if "error" in row:
                 print(f"{preset:6} {row['job']:4} FAILED {row['error']}")
             else:
-                print(f"{preset:6} {','.join(row['subsystems']):8} wall {row['wall_s']:7.1f} s  "
+                print(f"{preset:6} {','.join(row['subsystems']):8} wall {row['wall_s']:7.1f} s  cpu {row['cpu_s']:7.1f} s  "
                       f"residual {row['residual_holdout']:.2e}  data MSE {row['data_mse_holdout']:.2e}  "
                       f"boundary {row['boundary_holdout']:.1e}  W(0) {row['w_at_origin']:+.1e}", flush=True)
     print(json.dumps({"benchmark": "train", "cpu_count": os.cpu_count(), "hidden": settings["hidden"],
