@@ -80,3 +80,10 @@ def test_generate_command(tmp_path, capsys):
     assert main(["generate", "vdp", "-n", "3", "--strength", "1e-1"]) == 3   # a plain decimal only
     assert main(["generate", "vdp", "-n", "3", "--strength", "0.005"]) == 3  # not a multiple of 0.01
     assert main(["generate", "vdp", "-n", "3", "--name", "bad name"]) == 3
+
+
+def test_shipped_scale_examples_are_the_generator_output():
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1] / "examples" / "scale"
+    assert (root / "vdp30.net").read_text() == vdp_network(30, seed=0)
+    assert (root / "power30.net").read_text() == power_network(30, seed=0)

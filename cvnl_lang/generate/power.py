@@ -11,7 +11,7 @@ from __future__ import annotations
 import random
 from fractions import Fraction
 
-from .text import NEURAL_BLOCK, decimal, draw_cents, wrapped_list
+from .text import NEURAL_BLOCK, canonical, decimal, draw_cents, wrapped_list
 
 
 def power_lines(subsystems: int, seed: int, degree: int, line_max: Fraction):
@@ -76,4 +76,4 @@ def power_network(subsystems: int, seed: int = 0, degree: int = 2, line_max=Frac
     steps = "[local, reach(quadratic), reach(neural)]" if neural else "[local, reach(quadratic)]"
     text += ("\n  verify {\n    solver = builtin\n    margin = 1e-4\n"
              f"    steps = {steps}\n    level_search = uniform\n  }}\n}}\n")
-    return text
+    return canonical(text)

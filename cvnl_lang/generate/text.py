@@ -35,3 +35,10 @@ def wrapped_list(items: list[str], indent: str, per_line: int = 10) -> str:
 def draw_cents(rng, lo_cents: int, hi_cents: int) -> Fraction:
     """A uniform draw from {lo, ..., hi} / 100, as an exact Fraction."""
     return Fraction(rng.randint(lo_cents, hi_cents), 100)
+
+
+def canonical(text: str) -> str:
+    """The text in `cvnlc fmt`'s canonical form, so generated files can ship as examples."""
+    from cvnl_lang.syntax.parser import parse_text
+    from cvnl_lang.syntax.unparse import format_module
+    return format_module(parse_text(text))

@@ -12,7 +12,7 @@ from __future__ import annotations
 import random
 from fractions import Fraction
 
-from .text import NEURAL_BLOCK, decimal, draw_cents, wrapped_list
+from .text import NEURAL_BLOCK, canonical, decimal, draw_cents, wrapped_list
 
 
 def vdp_couplings(subsystems: int, seed: int, density: int, strength: Fraction) -> tuple[list, list]:
@@ -72,4 +72,4 @@ def vdp_network(subsystems: int, seed: int = 0, density: int = 3, strength=Fract
     steps = "[local, reach(quadratic), reach(neural)]" if neural else "[local, reach(quadratic)]"
     text += ("\n  verify {\n    solver = builtin\n    margin = 1e-4\n"
              f"    steps = {steps}\n    level_search = uniform\n  }}\n}}\n")
-    return text
+    return canonical(text)
