@@ -73,8 +73,8 @@ def test_recheck_passes_on_the_certificate_and_fails_when_tampered(toy_run, tmp_
     _rc, out = toy_run
     assert main(["recheck", str(out)]) == 0
     cert = json.loads((out / "certificate.json").read_text())
-    target = next(o for o in cert["obligations"] if o["id"].startswith("reach_direct.")
-                  and o.get("certificate", {}).get("format") == "cvnl.bnb/1")
+    target = next(o for o in cert["obligations"] if o["id"].startswith(("reach_direct.", "reach_band."))
+                  and (o.get("certificate") or {}).get("format") == "cvnl.bnb/1")
     from fractions import Fraction
     target["certificate"]["bound"] = str(Fraction(target["certificate"]["bound"]) / 2 - 1)  # a tighter, false claim
     bad = tmp_path / "certificate.json"

@@ -79,6 +79,7 @@ def test_an_estimate_never_stands_in_for_a_certified_answer(toy, monkeypatch):
     from cvnl_lang.verify.pipeline import estimate
 
     monkeypatch.setattr(estimate.ChainEstimator, "chain", lambda self, start, target, **kw: (True, [start]))
+    monkeypatch.setattr(estimate.ChainEstimator, "step", lambda self, v, target, bbox=None: {n: 0.0 for n in v})
 
     class Refusing:
         name = "refusing"
@@ -91,6 +92,12 @@ def test_an_estimate_never_stands_in_for_a_certified_answer(toy, monkeypatch):
                 from cvnl_lang.verify.builtin import SupResult
                 return SupResult(lower=float("-inf"), upper=float("inf"), reason="refused for the test")
             return self.inner.sup(ob, tol)
+
+        def prove(self, ob, **limits):
+            if ob.kind == "reach_direct":
+                from cvnl_lang.verify.builtin import ProofResult
+                return ProofResult(status="UNKNOWN", reason="refused for the test")
+            return self.inner.prove(ob, **limits)
 
     strict = engine.Context(ctx.ir, ctx.der, ctx.candidates, Ledger(Refusing(ctx.ledger.verifier)), ctx.eps,
                             ctx.margin)

@@ -12,7 +12,7 @@ gains (ineq5) is implied by reach_direct, which is never looser.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 import sympy as sp
@@ -21,6 +21,11 @@ from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.verify.pipeline.isolated import above, below, to_fraction
 from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p
 from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, relax_sources
+
+
+REACH_REL_TOL = 1e-3
+GUIDE_ROOM = Fraction(1, 25)   # guided band proofs start this fraction of the band above the estimate
+GUIDE_TIME_S = 10.0            # and give up early (then the sup query decides)
 
 
 def sqrt_upper(x: Fraction) -> Fraction:
@@ -197,14 +202,16 @@ def coupling_terms(ctx, kind: str, target: str):
 
 
 def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction], max_iter: int = 40,
-          stall: float = 1e-4) -> ChainResult:
+          stall: float = 1e-4, guide=None) -> ChainResult:
+    """guide: a ChainEstimator; its estimated inner levels are tried first as plain band proofs
+    (cheap when they hold with a little room), falling back to the certified sup query."""
     with ctx.ledger.recording() as rec:
-        res = _chain(ctx, kind, start, target, max_iter, stall)
+        res = _chain(ctx, kind, start, target, max_iter, stall, guide)
     res.entries = rec.entries
     return res
 
 
-def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
+def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult:
     names = [s.name for s in ctx.ir.subsystems]
     v = dict(start)
     levels, gains_seq = [dict(v)], []
@@ -231,7 +238,22 @@ def _chain(ctx, kind, start, target, max_iter, stall) -> ChainResult:
             queries.append(query(f"reach_direct.{n}", "reach_direct", variables, {**boxes[n], **extra_box}, region,
                                  cand.V, cand.functions, ctx.origin(n), {"subsystem": n, "outer": v[n], "kind": kind}))
         c = {}
-        for n, e in zip(names, ctx.ledger.sup_many(queries, ctx.level_tol)):  # independent: may run in parallel
+        guess = guide.step(v, target) if guide is not None else None
+        if guess is not None:
+            bands = []
+            for n, q in zip(names, queries):
+                g = Fraction(guess[n]).limit_denominator(1 << 40)
+                ci = min(g + GUIDE_ROOM * (v[n] - g), v[n])  # a little room makes the proof cheap
+                bands.append(replace(q, id=f"reach_band.{n}", region=(Constraint(q.goal, ci, v[n]),),
+                                     goal=q.region[1].expr, bound=-ctx.eps, meta={**q.meta, "inner": ci}))
+            for n, e in zip(names, ctx.ledger.prove_many(bands, time_limit_s=GUIDE_TIME_S)):
+                if e.answer == "PROVED":
+                    c[n] = e.obligation.region[0].lo
+        rest = [(n, q) for n, q in zip(names, queries) if n not in c]
+        # tolerance relative to the levels: a violating sliver at the top of a band (the failing case)
+        # would otherwise be resolved to 1e-4 at great cost, only to report no contraction
+        tol = max(ctx.level_tol, REACH_REL_TOL * float(min(v.values())))
+        for n, e in zip([n for n, _ in rest], ctx.ledger.sup_many([q for _, q in rest], tol)):
             if e.answer == "EMPTY":
                 c[n] = min(target[n], v[n])
             elif e.answer == "BOUNDED":

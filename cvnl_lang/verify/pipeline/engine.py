@@ -125,7 +125,7 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
     for _attempt in range(6):
         if s <= 0:
             break
-        res = chain_mod.chain(ctx, kind, _scaled(iso_outer, s), target)
+        res = chain_mod.chain(ctx, kind, _scaled(iso_outer, s), target, guide=est)
         if res.ok:
             uniform = StepRecord(step_name, True, res.start, s, time.perf_counter() - t0, {"chain": res})
             break
@@ -150,11 +150,11 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
             if f is not None and f > lo:
                 factors[n] = Fraction(f).limit_denominator(1 << 20)
     best = None
-    for _attempt in range(6):
+    for _attempt in range(3):
         start = {n: factors[n] * iso_outer[n] for n in names}
         if all(factors[n] <= base_s for n in names):
             break
-        res = chain_mod.chain(ctx, kind, start, target)
+        res = chain_mod.chain(ctx, kind, start, target, guide=est)
         if res.ok:
             best = StepRecord(step_name, True, res.start, None, time.perf_counter() - t1,
                               {"chain": res, "factors": factors})

@@ -87,42 +87,51 @@ class ChainEstimator:
         X, vals = self._eval(n, bbox)
         return X, vals, vals[0] <= level, bbox
 
+    def step(self, v: dict, target: dict, bbox: dict | None = None) -> dict | None:
+        """Estimated inner levels c for outer levels v (one Jacobi iteration), or None when some
+        subsystem would not contract. ``bbox`` (updated in place) carries the grids' boxes."""
+        names = list(self.models)
+        bbox = bbox if bbox is not None else {n: self.models[n].full.copy() for n in names}
+        eps = float(self.ctx.eps)
+        evals, src = {}, {}
+        for n in names:
+            X, vals, mask, bbox[n] = self.level_set(n, float(v[n]), bbox.get(n, self.models[n].full.copy()))
+            evals[n] = (X, vals, mask)
+            src[n] = self.models[n].bbox_of(X, mask, bbox[n])
+        c = {}
+        for n in names:
+            X, vals, mask = evals[n]
+            vn = float(v[n])
+            total = vals[1].copy()
+            for s, ka, kb in self.models[n].couplings:
+                mid, rad = (src[s][:, 0] + src[s][:, 1]) / 2, (src[s][:, 1] - src[s][:, 0]) / 2
+                total += vals[ka]
+                for k, idx in enumerate(kb):
+                    total += vals[idx] * mid[k] + np.abs(vals[idx]) * rad[k]
+            viol = mask & (total >= -eps)
+            if viol.any():
+                # the certified sup may exceed the grid maximum by the verifier's tolerance
+                est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
+                # a violating sliver at the top of the band is thinner than the grid: an estimate
+                # this close to the outer level would not certify, so count it as no contraction
+                if est >= vn * (1 - CONTRACTION_MARGIN):
+                    return None
+                c[n] = est + self.slack * (vn - est)
+            else:
+                c[n] = min(float(target[n]), vn)
+        return c
+
     def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4) -> tuple[bool, list[dict]]:
         names = list(self.models)
         v = {n: float(start[n]) for n in names}
         seq = [dict(v)]
-        eps = float(self.ctx.eps)
         bbox = {n: self.models[n].full.copy() for n in names}
         for _ in range(max_iter):
             if all(v[n] <= float(target[n]) for n in names):
                 return True, seq
-            evals, src = {}, {}
-            for n in names:
-                X, vals, mask, bbox[n] = self.level_set(n, v[n], bbox[n])
-                evals[n] = (X, vals, mask)
-                src[n] = self.models[n].bbox_of(X, mask, bbox[n])
-            c = {}
-            for n in names:
-                X, vals, mask = evals[n]
-                total = vals[1].copy()
-                for s, ka, kb in self.models[n].couplings:
-                    mid, rad = (src[s][:, 0] + src[s][:, 1]) / 2, (src[s][:, 1] - src[s][:, 0]) / 2
-                    total += vals[ka]
-                    for k, idx in enumerate(kb):
-                        total += vals[idx] * mid[k] + np.abs(vals[idx]) * rad[k]
-                viol = mask & (total >= -eps)
-                if viol.any():
-                    # the certified sup may exceed the grid maximum by the verifier's tolerance
-                    est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
-                    # a violating sliver at the top of the band is thinner than the grid: an estimate
-                    # this close to the outer level would not certify, so count it as no contraction
-                    if est >= v[n] * (1 - CONTRACTION_MARGIN):
-                        return False, seq
-                    c[n] = est + self.slack * (v[n] - est)
-                else:
-                    c[n] = min(float(target[n]), v[n])
-                if c[n] > v[n]:
-                    return False, seq
+            c = self.step(v, target, bbox)
+            if c is None:
+                return False, seq
             progress = max((v[n] - c[n]) / max(v[n], 1e-300) for n in names)
             seq.append(dict(c))
             v = c

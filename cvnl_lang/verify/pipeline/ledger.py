@@ -200,7 +200,20 @@ class Ledger:
                 out.append(self.sup(ob, tol))
         return out
 
-    def prove(self, ob: Obligation) -> Entry:
+    def prove_many(self, obs: list[Obligation], **limits) -> list[Entry]:
+        """``prove`` of independent obligations, in parallel where the verifier can."""
+        keys = [obligation_key(ob) for ob in obs]
+        todo = [i for i, (k, ob) in enumerate(zip(keys, obs)) if k not in self._memo and self._load(k, ob) is None]
+        many = getattr(self.verifier, "prove_many", None)
+        if many is not None and len(todo) > 1:
+            t0 = time.perf_counter()
+            results = many([obs[i] for i in todo], **limits)
+            dt = (time.perf_counter() - t0) / len(todo)
+            for i, res in zip(todo, results):
+                self._record_proof(keys[i], obs[i], res, dt)
+        return [self._touch(self._memo[k]) if k in self._memo else self.prove(ob, **limits) for k, ob in zip(keys, obs)]
+
+    def prove(self, ob: Obligation, **limits) -> Entry:
         key = obligation_key(ob)
         if key in self._memo:
             self.hits += 1
@@ -210,8 +223,10 @@ class Ledger:
             return self._touch(hit)
         self.on_event("running", ob)
         t0 = time.perf_counter()
-        res = self.verifier.prove(ob)
-        dt = time.perf_counter() - t0
+        res = self.verifier.prove(ob, **limits)
+        return self._touch(self._record_proof(key, ob, res, time.perf_counter() - t0))
+
+    def _record_proof(self, key: str, ob: Obligation, res, dt: float) -> Entry:
         e = Entry(ob.id, ob.kind, False, res.status, _frac_text(ob.bound), None, dt,
                   _leaf_count(res), self._origin(ob),
                   meta={**ob.meta, **({"counterexample": res.counterexample} if res.counterexample else {}),
@@ -221,4 +236,4 @@ class Ledger:
         self.entries.append(e)
         self._store(key, e)
         self.on_event(e.answer, ob)
-        return self._touch(e)
+        return e

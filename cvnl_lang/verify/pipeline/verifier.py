@@ -5,6 +5,8 @@
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 
 class BuiltinVerifier:
     name = "builtin"
@@ -31,9 +33,23 @@ class BuiltinVerifier:
             return [sup(o, tol, self.options) for o in obs]
         return sup_many(obs, tol, min(self.jobs, len(obs)), self.options)
 
-    def prove(self, ob):
+    def _opts(self, time_limit_s=None):
+        if time_limit_s is None:
+            return self.options
+        return replace(self.options, time_limit_s=min(float(time_limit_s), self.options.time_limit_s))
+
+    def prove_many(self, obs, time_limit_s=None):
+        opts = self._opts(time_limit_s)
+        if self.executor is not None and hasattr(self.executor, "prove_many"):
+            return self.executor.prove_many(obs, opts)
+        from cvnl_lang.verify.builtin import prove, prove_many
+        if self.jobs <= 1:
+            return [prove(o, opts) for o in obs]
+        return prove_many(obs, min(self.jobs, len(obs)), opts)
+
+    def prove(self, ob, time_limit_s=None):
         from cvnl_lang.verify.builtin import prove
-        return prove(ob, self.options)
+        return prove(ob, self._opts(time_limit_s))
 
 
 def verifier_for(strategy, override: str | None = None, timeout: float | None = None, jobs: int | None = None,
