@@ -84,7 +84,8 @@ class _Compiled:
                 Xi = X[:, [var_index[x] for x in fn.inputs]]
                 cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation, need_grad=name in self.needs_grad)
             v, g = cache[name]
-            cols.append(v if k is None else g[:, k])
+            # gradient columns the expressions do not use are not computed: pass a placeholder
+            cols.append(v if k is None else (g[:, k] if g is not None else np.zeros(X.shape[0])))
         out = []
         for f in self.funcs:
             r = np.asarray(f(*cols), dtype=float)
