@@ -56,3 +56,20 @@ def test_mlp_gradient_matches_finite_differences():
         e[k] = h
         fd = (mlp_value_grad(layers, X + e, need_grad=False)[0] - mlp_value_grad(layers, X - e, need_grad=False)[0]) / (2 * h)
         assert np.max(np.abs(fd - g[:, k])) < 1e-6
+
+
+def test_area_of_a_neural_sublevel_set_uses_values_only():
+    """Area grids evaluate V alone (no gradient); a 'V = |x|^2'-like net gives the disc's area."""
+    import sys
+    sys.path.insert(0, "tests")
+    from ir_fixtures import toy2
+    from cvnl_lang.compiler.passes.candidates import neural_candidate
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.report.area import sublevel_area
+    ir = toy2()
+    der = derive(ir)
+    # V(x, y) = 0.5 + 0.5 tanh(x - 3) ... a plane-like function: V <= level is a half-plane x <= t
+    layers = [(np.array([[1.0, 0.0]]), np.array([0.0])), (np.array([[1.0]]), np.array([0.0]))]
+    cand = neural_candidate(der, "A", layers)
+    area = sublevel_area(cand, ir.subsystem("A"), np.tanh(0.5), shape=(401, 401))
+    assert abs(area - (0.5 + 2) * 4) < 0.1   # {x <= 0.5} within [-2, 2]^2
