@@ -27,7 +27,7 @@ def run(args) -> int:
         return 2
     r = simulate_certificate(cert, args.samples, args.samples, args.seed, args.horizon)
     print(f"inside the certified set: {r['inside_converged']}/{r['inside']} trajectories converged")
-    print(f"outside it (in the boxes): {r['outside_converged']}/{r['outside']} converged "
+    print(f"just outside it (V_i <= 2 level_i, some i outside): {r['outside_converged']}/{r['outside']} converged "
           f"(the certificate is conservative where these converge)")
     print(json.dumps(r))
     return 0 if r["inside_converged"] == r["inside"] else 1

@@ -51,19 +51,24 @@ def candidate_value(entry: dict, X: np.ndarray) -> np.ndarray:
     raise ValueError(entry["candidate"])
 
 
+OUTSIDE_FACTOR = 2.0
+
+
 def sample_region(ir, region: dict, n: int, rng, inside: bool = True, max_tries: int = 200):
     """n network states; each subsystem's block drawn uniformly from its certified set (inside) or,
-    for outside samples, the whole box with at least one subsystem outside its certified set."""
+    for outside samples, from {V <= OUTSIDE_FACTOR * level} with at least one block outside its set."""
     blocks = []
     for s in ir.subsystems:
         lo = np.array([float(Fraction(st.lo)) for st in s.states])
         hi = np.array([float(Fraction(st.hi)) for st in s.states])
         level = float(Fraction(region[s.name]["level"]))
         got = np.zeros((0, len(lo)))
+        # outside samples come from just beyond the certified set ({V <= OUTSIDE_FACTOR * level}),
+        # where convergence says how conservative the certificate is
+        limit = level if inside else OUTSIDE_FACTOR * level
         for _ in range(max_tries):
             X = rng.uniform(lo, hi, size=(max(4 * n, 1000), len(lo)))
-            if inside:
-                X = X[candidate_value(region[s.name], X) <= level]
+            X = X[candidate_value(region[s.name], X) <= limit]
             got = np.concatenate([got, X])[:n]
             if got.shape[0] >= n:
                 break
