@@ -17,12 +17,17 @@ class SpyExecutor:
     """Runs sup_many locally and keeps every batch it was given."""
 
     def __init__(self):
-        self.batches = []
+        self.batches, self.prove_batches = [], []
 
     def sup_many(self, obs, tol, options):
         from cvnl_lang.verify.builtin import sup
         self.batches.append((list(obs), tol, options))
         return [sup(o, tol, options) for o in obs]
+
+    def prove_many(self, obs, options):
+        from cvnl_lang.verify.builtin import prove
+        self.prove_batches.append((list(obs), options))
+        return [prove(o, options) for o in obs]
 
 
 def _certificate_core(out_dir):
@@ -51,7 +56,7 @@ def local_run(model, tmp_path_factory):
 def test_obligations_round_trip_through_pickle(local_run):
     rc, _, spy = local_run
     assert rc == 0
-    obs = [o for batch, _, _ in spy.batches for o in batch]
+    obs = [o for batch, _, _ in spy.batches for o in batch] + [o for batch, _ in spy.prove_batches for o in batch]
     assert len(obs) >= 4
     check_round_trip(obs)
     # what a worker receives is what the local run decided on: same goal, region and weights
@@ -62,17 +67,37 @@ def test_obligations_round_trip_through_pickle(local_run):
         assert [(c.expr, c.lo, c.hi) for c in copy.region] == [(c.expr, c.lo, c.hi) for c in ob.region]
 
 
+@pytest.fixture(scope="module", autouse=True)
+def no_wall_clock_decisions():
+    """The reach chain's guided band proofs give up after GUIDE_TIME_S of wall time, so on a loaded
+    machine one run may fall back to the sup query where another proved the band, and the two
+    certificates differ for reasons of timing, not of the executor. A generous limit here leaves
+    only deterministic budgets (box counts) deciding."""
+    from cvnl_lang.verify.pipeline import chain
+    mp = pytest.MonkeyPatch()
+    if hasattr(chain, "GUIDE_TIME_S"):
+        mp.setattr(chain, "GUIDE_TIME_S", 300.0)
+    yield
+    mp.undo()
+
+
 def test_two_worker_cluster_gives_the_local_certificate(model, local_run, tmp_path):
-    from cvnl_lang.verify.builtin import sup
+    from cvnl_lang.verify.builtin import prove, sup
     rc_local, out_local, spy = local_run
     with local_cluster(n_workers=2) as executor:
         assert executor.workers() == 2
-        # one batch, query by query: the worker's answer is the local one
-        batch, tol, options = spy.batches[0]
-        remote = executor.sup_many(batch, tol, options)
-        for ob, r in zip(batch, remote):
-            here = sup(ob, tol, options)
-            assert (r.upper, r.lower, r.empty) == (here.upper, here.lower, here.empty), ob.id
+        assert spy.batches or spy.prove_batches  # the run did send batches to its executor
+        # one batch of each, query by query: the worker's answer is the local one
+        if spy.batches:
+            batch, tol, options = spy.batches[0]
+            remote = executor.sup_many(batch, tol, options)
+            for ob, r in zip(batch, remote):
+                here = sup(ob, tol, options)
+                assert (r.upper, r.lower, r.empty) == (here.upper, here.lower, here.empty), ob.id
+        if spy.prove_batches:
+            batch, options = spy.prove_batches[0]
+            remote = executor.prove_many(batch, options)
+            assert [r.status for r in remote] == [prove(o, options).status for o in batch]
         # the whole run through `cvnlc verify --scheduler ADDRESS` (a client of its own)
         out = tmp_path / "dask"
         address = executor.client.scheduler.address
