@@ -2,9 +2,9 @@
 canonical; -i rewrites the file in place (atomically)."""
 from __future__ import annotations
 
-import os
+from cvnl_lang.fsutil import atomic_write_text
+
 import sys
-import tempfile
 from pathlib import Path
 
 HELP = "print the canonical form of a .net file"
@@ -18,15 +18,7 @@ def add_arguments(parser) -> None:
 
 
 def write_atomically(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent), prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text)
 
 
 def run(args) -> int:

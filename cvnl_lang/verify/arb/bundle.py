@@ -8,8 +8,8 @@ A bare JSON list of such items is accepted too. Written atomically (temp file + 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
+
+from cvnl_lang.fsutil import atomic_write_text
 
 from .serialize import serialize_obligation
 
@@ -23,17 +23,7 @@ def bundle(pairs) -> dict:
 
 
 def write_bundle(path: str, pairs) -> None:
-    data = json.dumps(bundle(pairs))
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, json.dumps(bundle(pairs)))
 
 
 def bundle_items(data) -> list:

@@ -24,6 +24,8 @@ from cvnl_lang.compiler.obligation import Constraint
 SCALE_STEP = Fraction(1, 128)
 # estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
 ESTIMATE_MARGIN = Fraction(1, 50)
+# per-subsystem search: keep this fraction of each estimated raise
+ASCENT_BACKOFF = Fraction(3, 4)
 
 
 @dataclass
@@ -148,7 +150,8 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
             lo = float(factors[n])
             f = bisect_uniform(ok_n, lo, 1.0, float(SCALE_STEP) / 2)
             if f is not None and f > lo:
-                factors[n] = Fraction(f).limit_denominator(1 << 20)
+                # back off from the estimated edge: right at it the certified run rarely closes
+                factors[n] = factors[n] + (Fraction(f).limit_denominator(1 << 20) - factors[n]) * ASCENT_BACKOFF
     best = None
     for _attempt in range(3):
         start = {n: factors[n] * iso_outer[n] for n in names}

@@ -6,8 +6,8 @@ atomically. Output is byte-identical for the same obligation (sorted arguments, 
 """
 from __future__ import annotations
 
-import os
-import tempfile
+from cvnl_lang.fsutil import atomic_write_text
+
 from fractions import Fraction
 from pathlib import Path
 from typing import Iterable
@@ -97,18 +97,7 @@ def obligation_to_smt(ob: Obligation, dialect_name: str, *, with_source: bool = 
 
 
 def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, text)
 
 
 def emit_obligations(obligations: Iterable[Obligation], out_dir, dialects=DIALECTS, *,

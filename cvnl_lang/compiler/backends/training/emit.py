@@ -7,11 +7,12 @@ The hash also covers the template's text, so a changed template retrains.
 """
 from __future__ import annotations
 
+from cvnl_lang.fsutil import atomic_write_text
+
 import hashlib
 import json
 import os
 import pprint
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,16 +148,7 @@ def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.name)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, text)
 
 
 def emit_training_scripts(ir: SystemIR, out_dir: Path, *, preset: str | None = None,
