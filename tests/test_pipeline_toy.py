@@ -70,13 +70,19 @@ def test_rerun_uses_the_answer_cache(toy_run, tmp_path):
 
 
 def test_recheck_passes_on_the_certificate_and_fails_when_tampered(toy_run, tmp_path):
+    import shutil
+    from fractions import Fraction
     _rc, out = toy_run
     assert main(["recheck", str(out)]) == 0
-    cert = json.loads((out / "certificate.json").read_text())
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    cert = json.loads((run / "certificate.json").read_text())
+    # leaves live in the run's answer cache (memory stays bounded); tamper with one band proof's claim
     target = next(o for o in cert["obligations"] if o["id"].startswith(("reach_direct.", "reach_band."))
-                  and (o.get("certificate") or {}).get("format") == "cvnl.bnb/1")
-    from fractions import Fraction
-    target["certificate"]["bound"] = str(Fraction(target["certificate"]["bound"]) / 2 - 1)  # a tighter, false claim
-    bad = tmp_path / "certificate.json"
-    bad.write_text(json.dumps(cert))
-    assert main(["recheck", str(bad)]) == 2
+                  and o.get("certificate_file"))
+    path = run / target["certificate_file"]
+    entry = json.loads(path.read_text())
+    assert entry["certificate"]["format"] == "cvnl.bnb/1"
+    entry["certificate"]["bound"] = str(Fraction(entry["certificate"]["bound"]) / 2 - 1)  # a tighter, false claim
+    path.write_text(json.dumps(entry))
+    assert main(["recheck", str(run)]) == 2

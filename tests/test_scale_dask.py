@@ -67,20 +67,6 @@ def test_obligations_round_trip_through_pickle(local_run):
         assert [(c.expr, c.lo, c.hi) for c in copy.region] == [(c.expr, c.lo, c.hi) for c in ob.region]
 
 
-@pytest.fixture(scope="module", autouse=True)
-def no_wall_clock_decisions():
-    """The reach chain's guided band proofs give up after GUIDE_TIME_S of wall time, so on a loaded
-    machine one run may fall back to the sup query where another proved the band, and the two
-    certificates differ for reasons of timing, not of the executor. A generous limit here leaves
-    only deterministic budgets (box counts) deciding."""
-    from cvnl_lang.verify.pipeline import chain
-    mp = pytest.MonkeyPatch()
-    if hasattr(chain, "GUIDE_TIME_S"):
-        mp.setattr(chain, "GUIDE_TIME_S", 300.0)
-    yield
-    mp.undo()
-
-
 def test_two_worker_cluster_gives_the_local_certificate(model, local_run, tmp_path):
     from cvnl_lang.verify.builtin import prove, sup
     rc_local, out_local, spy = local_run

@@ -32,7 +32,7 @@ def run(args) -> int:
     try:
         with open(args.cert, encoding="utf-8") as f:
             data = json.load(f)
-        items = bundle_items(data)
+        items = bundle_items(data, os.path.dirname(os.path.abspath(args.cert)))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
         _fail(f"cannot read certificate file {args.cert}: {e}")
     reports, all_ok = [], True

@@ -25,7 +25,8 @@ from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, rel
 
 REACH_REL_TOL = 1e-3
 GUIDE_ROOM = Fraction(1, 25)   # guided band proofs start this fraction of the band above the estimate
-GUIDE_TIME_S = 10.0            # and give up early (then the sup query decides)
+GUIDE_BOXES = 200_000          # and give up early (then the sup query decides): a box budget, not a
+                               # wall-clock limit, so the certificate does not depend on machine load
 
 
 def sqrt_upper(x: Fraction) -> Fraction:
@@ -246,7 +247,7 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult
                 ci = min(g + GUIDE_ROOM * (v[n] - g), v[n])  # a little room makes the proof cheap
                 bands.append(replace(q, id=f"reach_band.{n}", region=(Constraint(q.goal, ci, v[n]),),
                                      goal=q.region[1].expr, bound=-ctx.eps, meta={**q.meta, "inner": ci}))
-            for n, e in zip(names, ctx.ledger.prove_many(bands, time_limit_s=GUIDE_TIME_S)):
+            for n, e in zip(names, ctx.ledger.prove_many(bands, max_boxes=GUIDE_BOXES)):
                 if e.answer == "PROVED":
                     c[n] = e.obligation.region[0].lo
         rest = [(n, q) for n, q in zip(names, queries) if n not in c]

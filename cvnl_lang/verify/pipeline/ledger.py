@@ -56,6 +56,7 @@ class Entry:
     meta: dict = field(default_factory=dict)
     certificate: Any = None
     obligation: Obligation | None = None
+    certificate_file: str | None = None   # the leaves live in this cache file instead of memory
 
     def to_json(self, with_leaves: bool = True) -> dict:
         d = {"id": self.id, "kind": self.kind, "query": self.query, "answer": self.answer, "bound": self.bound,
@@ -63,6 +64,8 @@ class Entry:
              "solver": self.solver, "meta": _jsonable(self.meta)}
         if with_leaves and self.certificate is not None:
             d["certificate"] = self.certificate
+        elif with_leaves and self.certificate_file is not None:
+            d["certificate_file"] = self.certificate_file
         return d
 
 
@@ -128,7 +131,8 @@ class Ledger:
         if d.get("solver") != getattr(self.verifier, "name", "builtin"):
             return None
         e = Entry(d["id"], d["kind"], d["query"], d["answer"], d["bound"], d["lower"], d["time_s"], d["leaves"],
-                  d["origin"], d.get("solver", "builtin"), d.get("meta", {}), d.get("certificate"), ob)
+                  d["origin"], d.get("solver", "builtin"), d.get("meta", {}), None, ob,
+                  certificate_file=f"cache/{key}.json" if d.get("certificate") is not None else None)
         self.cached += 1
         self._memo[key] = e
         self.entries.append(e)
@@ -138,6 +142,8 @@ class Ledger:
         if self.cache_dir is None or e.answer == "UNKNOWN":  # unknowns are retried on the next run
             return
         atomic_write_text(self.cache_dir / f"{key}.json", json.dumps(e.to_json(with_leaves=True)))
+        if e.certificate is not None:  # memory stays bounded: the leaves are on disk from now on
+            e.certificate, e.certificate_file = None, f"cache/{key}.json"
 
     def _touch(self, e: Entry) -> Entry:
         for r in self._recorders:

@@ -33,13 +33,13 @@ class BuiltinVerifier:
             return [sup(o, tol, self.options) for o in obs]
         return sup_many(obs, tol, min(self.jobs, len(obs)), self.options)
 
-    def _opts(self, time_limit_s=None):
-        if time_limit_s is None:
+    def _opts(self, max_boxes=None):
+        if max_boxes is None:
             return self.options
-        return replace(self.options, time_limit_s=min(float(time_limit_s), self.options.time_limit_s))
+        return replace(self.options, max_boxes=min(int(max_boxes), self.options.max_boxes))
 
-    def prove_many(self, obs, time_limit_s=None):
-        opts = self._opts(time_limit_s)
+    def prove_many(self, obs, max_boxes=None):
+        opts = self._opts(max_boxes)
         if self.executor is not None and hasattr(self.executor, "prove_many"):
             return self.executor.prove_many(obs, opts)
         from cvnl_lang.verify.builtin import prove, prove_many
@@ -47,9 +47,9 @@ class BuiltinVerifier:
             return [prove(o, opts) for o in obs]
         return prove_many(obs, min(self.jobs, len(obs)), opts)
 
-    def prove(self, ob, time_limit_s=None):
+    def prove(self, ob, max_boxes=None):
         from cvnl_lang.verify.builtin import prove
-        return prove(ob, self._opts(time_limit_s))
+        return prove(ob, self._opts(max_boxes))
 
 
 def verifier_for(strategy, override: str | None = None, timeout: float | None = None, jobs: int | None = None,
