@@ -4,7 +4,10 @@ Contents: the lowered model (IR), the result, the certified region (per subsyste
 level, and the candidate itself — P exactly, the network's exact float64 weights, or the
 polynomial's exact terms), every step's levels, Λ, p and gains, and every verifier answer the
 region rests on (id, kind, source location, solver, answer, bound, time, leaf count, the
-serialised obligation and its leaf certificate for `cvnlc recheck`).
+serialised obligation and its leaf certificate for `cvnlc recheck`). Leaf certificates of a run
+with an answer cache stay in that cache (``certificate_file``: ``cache/<digest>.json`` beside
+certificate.json), so memory and file size stay bounded for large networks; the run directory as
+a whole is self-contained.
 """
 from __future__ import annotations
 
