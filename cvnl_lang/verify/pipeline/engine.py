@@ -165,7 +165,7 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
         # step back: shrink the factors that were raised, most where the chain failed
         for n in names:
             if factors[n] > base_s:
-                shrink = Fraction(1, 2) if n == res.failed_at else Fraction(7, 8)
+                shrink = Fraction(1, 4) if n == res.failed_at else Fraction(1, 2)
                 factors[n] = base_s + (factors[n] - base_s) * shrink
     if best is None:
         best = StepRecord(step_name + "/per_subsystem", uniform.ok, uniform.levels, None, time.perf_counter() - t1,
