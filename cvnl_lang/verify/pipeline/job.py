@@ -41,9 +41,16 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     verifier = verifier_for(ir.strategy, solver, timeout, jobs=jobs, executor=executor)
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
-    with _progress(console) as on_event:
-        outcome = run_strategy(ir, der, cands, verifier, search=search, cache_dir=out_dir / "cache",
-                               on_event=on_event)
+    from cvnl_lang.verify.builtin import UnsupportedExpression
+    try:
+        with _progress(console) as on_event:
+            outcome = run_strategy(ir, der, cands, verifier, search=search, cache_dir=out_dir / "cache",
+                                   on_event=on_event)
+    except UnsupportedExpression as e:  # e.g. a function the built-in verifier has no enclosure for
+        from cvnl_lang.diagnostics import Diagnostic, ModelError
+        raise ModelError([Diagnostic("E420", f"the built-in verifier cannot evaluate this model: {e}",
+                                     ir.subsystems[0].span if ir.subsystems else None,
+                                     hint="use the functions listed in LANGUAGE.md, or `--solver dreal`")]) from None
     eps = Fraction(ir.strategy.margin)
     ctx = Context(ir, der, cands, outcome.ledger, eps=eps, margin=eps)
     areas = {}
