@@ -18,7 +18,7 @@ from fractions import Fraction
 import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.verify.pipeline.isolated import above, below, to_fraction
+from cvnl_lang.verify.pipeline.isolated import above, to_fraction
 from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p
 from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, relax_sources
 
@@ -225,7 +225,6 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult
             cand = ctx.candidates[kind][n]
             d = ctx.der.subsystems[n]
             syms = d.symbols
-            box = box_of(ctx.ir, n, syms)
             total = lie_derivative(cand, d.f)
             extra_vars, extra_box = [], {}
             for s, term in coupling_terms(ctx, kind, n):

@@ -20,7 +20,7 @@ from fractions import Fraction
 
 import sympy as sp
 
-from cvnl_lang.compiler.obligation import Constraint, Obligation
+from cvnl_lang.compiler.obligation import Obligation
 
 
 def box_of(ir, sub_name: str, symbols) -> dict:
