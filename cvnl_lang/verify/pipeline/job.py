@@ -128,5 +128,7 @@ def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
     if outcome.result != "certified":
         return
     record = json.loads(json.dumps(record_json(outcome, ir.strategy.margin)))
-    paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=cands.get("neural"))
+    # the record's learned-candidate stages ("neural_incl", "neural_k") hold whichever learned kind ran
+    learned = cands.get("neural") or cands.get("polynomial")
+    paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=learned)
     say(f"  wrote {len(paths)} SMT-LIB files under {out_dir}/smt")
