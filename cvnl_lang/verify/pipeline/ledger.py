@@ -153,15 +153,20 @@ class Ledger:
     def _origin(self, ob: Obligation):
         return ob.origin.to_json() if ob.origin is not None else None
 
-    def sup(self, ob: Obligation, tol: float | None = None) -> Entry:
-        """Certified upper bound of sup goal over the region (answer BOUNDED or EMPTY)."""
+    def _known(self, ob: Obligation) -> tuple[str, Entry | None]:
+        """(digest, the answer already decided in this run or stored in the cache, or None)."""
         key = obligation_key(ob)
         if key in self._memo:
             self.hits += 1
-            return self._touch(self._memo[key])
+            return key, self._touch(self._memo[key])
         hit = self._load(key, ob)
-        if hit is not None:
-            return self._touch(hit)
+        return key, (self._touch(hit) if hit is not None else None)
+
+    def sup(self, ob: Obligation, tol: float | None = None) -> Entry:
+        """Certified upper bound of sup goal over the region (answer BOUNDED or EMPTY)."""
+        key, known = self._known(ob)
+        if known is not None:
+            return known
         self.on_event("running", ob)
         t0 = time.perf_counter()
         res = self.verifier.sup(ob, tol if tol is not None else self.tol)
@@ -220,13 +225,9 @@ class Ledger:
         return [self._touch(self._memo[k]) if k in self._memo else self.prove(ob, **limits) for k, ob in zip(keys, obs)]
 
     def prove(self, ob: Obligation, **limits) -> Entry:
-        key = obligation_key(ob)
-        if key in self._memo:
-            self.hits += 1
-            return self._touch(self._memo[key])
-        hit = self._load(key, ob)
-        if hit is not None:
-            return self._touch(hit)
+        key, known = self._known(ob)
+        if known is not None:
+            return known
         self.on_event("running", ob)
         t0 = time.perf_counter()
         res = self.verifier.prove(ob, **limits)
