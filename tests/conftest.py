@@ -1,3 +1,9 @@
+# Imported here so pytest's hypothesis plugin never has to import it late, at the terminal summary:
+# after the Dask tests, a late import can trip CPython 3.11's "AST constructor recursion depth
+# mismatch" when pytest rewrites hypothesis's modules (seen when running a subset of the tests).
+import hypothesis  # noqa: F401
+
+
 def pytest_addoption(parser):
     parser.addoption("--update-golden", action="store_true", default=False,
                      help="rewrite golden files (tests/golden/**) instead of comparing against them")
