@@ -125,11 +125,11 @@ def test_printer_numbers_and_foreign_variables():
     assert number_text(Num("6/3")) == "2"
     with pytest.raises(ModelError) as e:
         number_text(Num("__import__('os')"))
-    assert e.value.diagnostics[0].code == "E301"
+    assert e.value.diagnostics[0].code == "E309"
     sub = SubsystemIR("S", None, {}, (StateIR("a", "-1", "1"),), {})
     with pytest.raises(ModelError) as e:
         TorchPrinter(sub).print(Var("T", "a"))
-    assert e.value.diagnostics[0].code == "E201"
+    assert e.value.diagnostics[0].code == "E212"
 
 
 def test_unsafe_state_names_get_neutral_locals(tmp_path):
@@ -152,7 +152,7 @@ def test_settings_resolution():
     assert fast["preset"] == "fast" and fast["training"]["collocation"] == PRESETS["fast"]["collocation"]
     assert set(fast["ignored"]) == {"collocation", "data", "epochs", "lr", "batch"}
     assert resolve(NEURAL_2x30, overrides={"epochs": 1})["training"]["epochs"] == 1
-    for bad, code in [({"preset": "slow"}, "E310"), ({"activation": "relu"}, "E313"),
+    for bad, code in [({"preset": "slow"}, "E316"), ({"activation": "relu"}, "E313"),
                       ({"hidden": [0]}, "E312"), ({"training": {"colocation": 5}}, "E311"),
                       ({"zubov": {"psi": "W**2"}}, "E314")]:
         with pytest.raises(ModelError) as e:

@@ -47,7 +47,7 @@ def build_candidates(ir, der, weights_dir: Path | None = None, out_dir: Path | N
         if wdir is None:
             if require_neural:
                 raise ModelError([Diagnostic(
-                    "E310", "the model declares a neural candidate but no trained weights were found",
+                    "E315", "the model declares a neural candidate but no trained weights were found",
                     ir.lyapunov[0].span if ir.lyapunov else None,
                     hint="run `cvnlc train FILE -o OUT` first, or pass `--weights DIR` with DIR/<subsystem>.pt|.npz")])
             return cands

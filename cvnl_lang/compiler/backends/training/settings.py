@@ -66,7 +66,7 @@ def resolve(settings: dict[str, Any], span: Span | None = None, *, preset: str |
     name = preset or settings.get("preset") or training.pop("preset", None) or "fast"
     training.pop("preset", None)
     if name not in PRESETS:
-        raise _err("E310", f"unknown training preset {name!r}", span, hint="use \"paper\" or \"fast\"")
+        raise _err("E316", f"unknown training preset {name!r}", span, hint="use \"paper\" or \"fast\"")
     eff = copy.deepcopy(PRESETS[name])
     ignored: list[str] = []
     fast_extra = training.pop("fast", None) or {}

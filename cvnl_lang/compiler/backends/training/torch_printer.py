@@ -37,7 +37,7 @@ def number_text(num: Num) -> str:
     try:
         value = Fraction(text)
     except (ValueError, ZeroDivisionError):
-        raise ModelError([Diagnostic("E301", f"number {text!r} cannot be written into a training script")])
+        raise ModelError([Diagnostic("E309", f"number {text!r} cannot be written into a training script")])
     if value.denominator == 1:
         return str(value.numerator)
     return f"{value.numerator}/{value.denominator}"
@@ -85,7 +85,7 @@ class TorchPrinter:
     def walk_var(self, e: Var) -> tuple[str, int]:
         if e.subsystem != self.sub.name or e.state not in self.names:
             raise ModelError([Diagnostic(
-                "E201", f"equation of {self.sub.name} refers to {e.subsystem}.{e.state}, which is not one of its states",
+                "E212", f"equation of {self.sub.name} refers to {e.subsystem}.{e.state}, which is not one of its states",
                 self.sub.span)])
         return self.names[e.state], _ATOM
 
@@ -114,7 +114,7 @@ class TorchPrinter:
         table = _TORCH_FUNCS if len(e.args) == 1 and expr_vars(e.args[0]) else _MATH_FUNCS
         fn = table.get(e.fn)
         if fn is None or len(e.args) != 1:
-            raise ModelError([Diagnostic("E301", f"function {e.fn!r} cannot be written into a training script",
+            raise ModelError([Diagnostic("E309", f"function {e.fn!r} cannot be written into a training script",
                                          self.sub.span)])
         return f"{fn}({self.print(e.args[0])})", _ATOM
 
