@@ -124,14 +124,16 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
     s_est = bisect_uniform(lambda s: est_ok(_scaled(iso_outer, Fraction(s))), 0.0, 1.0, float(SCALE_STEP))
     uniform = None
     s = Fraction(s_est).limit_denominator(1 << 20) if s_est is not None else SCALE_STEP * 8
-    for _attempt in range(6):
+    for attempt in range(6):
         if s <= 0:
             break
         res = chain_mod.chain(ctx, kind, _scaled(iso_outer, s), target, guide=est)
         if res.ok:
             uniform = StepRecord(step_name, True, res.start, s, time.perf_counter() - t0, {"chain": res})
             break
-        s -= SCALE_STEP if s > SCALE_STEP * 8 else s / 2
+        # step back by doubling decrements (1, 2, 4, ... grid steps): estimates can be far off
+        decrement = SCALE_STEP * (1 << attempt)
+        s = s - decrement if s > 2 * decrement else s / 2
     if uniform is None:
         uniform = StepRecord(step_name, False, None, None, time.perf_counter() - t0,
                              {"reason": "no certified uniform scale"})
