@@ -33,16 +33,11 @@ class Built:
     eq_spans: dict[tuple[str, str], Span | None] = field(default_factory=dict)  # (subsystem, state) -> der
 
 
-# ---------------------------------------------------------------- subsystem bodies
-class _SubsystemBuilder:
-    def __init__(self, name: str, scope: Scope, owner_span: Span | None, eq_spans_out: dict):
-        self.eq_spans_out = eq_spans_out
-        self.name = name
-        self.scope = scope
-        self.states: list[ir.StateIR] = []
-        self.state_spans: dict[str, Span | None] = {}
-        self.ders: list[tuple[str, ast.Der, Scope]] = []
-        self.owner_span = owner_span
+# ---------------------------------------------------------------- statement bodies
+class _BodyWalker:
+    """Walks a block: parameters and loops are handled here for subsystem and network bodies
+    alike; ``own_stmt`` handles the statements particular to each. An EvalError (already
+    reported) skips just that statement, so one stage reports every error."""
 
     def run(self, body, scope: Scope) -> None:
         for s in body:
@@ -59,7 +54,23 @@ class _SubsystemBuilder:
         elif isinstance(s, ast.For):
             for b in loop_bindings(s, scope):
                 self.run(s.body, bind_loop(scope, b, s.span))
-        elif isinstance(s, ast.StateDecl):
+        else:
+            self.own_stmt(s, scope)
+
+
+# ---------------------------------------------------------------- subsystem bodies
+class _SubsystemBuilder(_BodyWalker):
+    def __init__(self, name: str, scope: Scope, owner_span: Span | None, eq_spans_out: dict):
+        self.eq_spans_out = eq_spans_out
+        self.name = name
+        self.scope = scope
+        self.states: list[ir.StateIR] = []
+        self.state_spans: dict[str, Span | None] = {}
+        self.ders: list[tuple[str, ast.Der, Scope]] = []
+        self.owner_span = owner_span
+
+    def own_stmt(self, s, scope: Scope) -> None:
+        if isinstance(s, ast.StateDecl):
             self.state(s, scope)
         elif isinstance(s, ast.Der):
             name = resolve_lvalue(s.target, scope)
@@ -136,7 +147,7 @@ def _param_json(v: Value):
 
 
 # ---------------------------------------------------------------- network
-class NetworkBuilder(CouplingLowering):
+class NetworkBuilder(_BodyWalker, CouplingLowering):
     def __init__(self, model: LoadedModel, bag: DiagnosticBag):
         self.model = model
         self.bag = bag
@@ -156,22 +167,8 @@ class NetworkBuilder(CouplingLowering):
                 continue
         return self.built
 
-    def run(self, body, scope: Scope) -> None:
-        for s in body:
-            try:
-                self.stmt(s, scope)
-            except EvalError:
-                continue
-
-    def stmt(self, s, scope: Scope) -> None:
-        if isinstance(s, ast.Param):
-            if s.name in scope.values:
-                raise scope.error("E102", f"`{s.name}` is already defined", s.span)
-            scope.values[s.name] = evaluate(s.value, scope)
-        elif isinstance(s, ast.For):
-            for b in loop_bindings(s, scope):
-                self.run(s.body, bind_loop(scope, b, s.span))
-        elif isinstance(s, (ast.SubsystemInst, ast.SubsystemInline)):
+    def own_stmt(self, s, scope: Scope) -> None:
+        if isinstance(s, (ast.SubsystemInst, ast.SubsystemInline)):
             self.subsystem(s, scope)
         elif isinstance(s, (ast.CouplingInst, ast.CouplingInline)):
             self.pending_couplings.append(Deferred(s, scope.child()))
