@@ -8,7 +8,8 @@ def add_arguments(p):
     p.add_argument("model", help=".net file")
     p.add_argument("-o", "--out", required=True, help="output directory")
     p.add_argument("--weights", help="pre-trained weights directory (skips training)")
-    p.add_argument("--jobs", type=int, default=2, help="parallel training processes")
+    p.add_argument("--jobs", type=int, help="parallel training processes and verification workers "
+                                             "(default: one per CPU core)")
     p.add_argument("--epochs", type=int, help="override training epochs (smoke runs)")
     p.add_argument("--collocation", type=int, help="override collocation points")
     p.add_argument("--data", type=int, help="override data points")
@@ -18,6 +19,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from cvnl_lang.commands.verify import machine_jobs
     from cvnl_lang.verify.pipeline.job import load_ir, verify_model
     out = Path(args.out)
     ir = load_ir(Path(args.model))
@@ -28,6 +30,7 @@ def run(args) -> int:
     if wants_neural and weights is None:
         from cvnl_lang.train.runner import train_all
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
-        train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=True)
+        train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True)
     return verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
-                        plots=not args.no_plots, ir=ir)
+                        plots=not args.no_plots, ir=ir, jobs=args.jobs,
+                        fallback_jobs=machine_jobs())

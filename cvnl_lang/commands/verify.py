@@ -13,7 +13,8 @@ def add_arguments(p):
     p.add_argument("--solver", choices=["builtin", "dreal"], help="override the model's solver")
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true", help="skip plots")
-    p.add_argument("--jobs", type=int, help="worker processes for independent obligations")
+    p.add_argument("--jobs", type=int, help="worker processes for independent obligations "
+                                             "(default: the model's `jobs`, else one per CPU core)")
     p.add_argument("--scheduler", help="send obligations to a Dask cluster at this address (tcp://HOST:PORT)")
 
 
@@ -25,4 +26,11 @@ def run(args) -> int:
         executor = DaskExecutor(args.scheduler)
     return verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
                         search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
-                        jobs=args.jobs, executor=executor)
+                        jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor)
+
+
+
+def machine_jobs() -> int:
+    """The command line's default number of verification workers: one per core (at most 8)."""
+    import os
+    return max(1, min(os.cpu_count() or 1, 8))

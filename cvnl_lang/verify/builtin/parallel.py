@@ -31,3 +31,39 @@ def sup_many(obs, tol: float, jobs: int = 1, options: VerifierOptions | None = N
         return [sup(o, tol, options) for o in obs]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         return list(pool.map(_sup_one, [(o, tol, options) for o in obs]))
+
+
+def _one_thread_ready() -> int:
+    import torch
+    torch.set_num_threads(1)
+    return 0
+
+
+class WorkerPool:
+    """A process pool kept for a whole run (one torch thread per worker), so the many small
+    batches of a pipeline do not each pay for new processes.
+
+    The workers are forked once, up front, from the thread that creates the pool: forking later,
+    while the pipeline's worker threads hold interpreter-level locks, could leave a child blocked."""
+
+    def __init__(self, jobs: int):
+        import multiprocessing
+        self.jobs = int(jobs)
+        self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"))
+        for f in [self._pool.submit(_one_thread_ready) for _ in range(self.jobs)]:
+            f.result()
+
+    def sup(self, ob, tol: float, options: VerifierOptions | None = None):
+        return self._pool.submit(_sup_one, (ob, tol, options)).result()
+
+    def prove(self, ob, options: VerifierOptions | None = None):
+        return self._pool.submit(_prove_one, (ob, options)).result()
+
+    def sup_many(self, obs, tol: float, options: VerifierOptions | None = None):
+        return list(self._pool.map(_sup_one, [(o, tol, options) for o in obs]))
+
+    def prove_many(self, obs, options: VerifierOptions | None = None):
+        return list(self._pool.map(_prove_one, [(o, options) for o in obs]))
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -27,6 +27,7 @@ REACH_REL_TOL = 1e-3
 GUIDE_ROOM = Fraction(1, 25)   # guided band proofs start this fraction of the band above the estimate
 GUIDE_BOXES = 200_000          # and give up early (then the sup query decides): a box budget, not a
                                # wall-clock limit, so the certificate does not depend on machine load
+FAIL_FAST_BUDGET_DIVISOR = 8   # optional (fail-fast) attempts get an eighth of that budget
 
 
 def sqrt_upper(x: Fraction) -> Fraction:
@@ -85,19 +86,17 @@ def qbox(ctx, n: str, level: Fraction) -> dict:
 
 
 def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
+    """r_ii and r_ij for the levels c (all queries independent: decided as one batch), then Λ and p."""
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
-    r_self, r_pair = {}, {}
+    self_queries = []
     for n in names:
         d = der.subsystems[n]
-        syms = d.symbols
         Vq = ctx.candidates["quadratic"][n].V
         frob2 = sp.Add(*[e ** 2 for e in d.P * d.Dg])
-        e = ctx.ledger.sup(query(f"local.{n}", "local", syms, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
-                                 frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}), ctx.gain_tol)
-        if e.answer == "UNKNOWN":
-            return LocalResult(False, c, None)
-        r_self[n] = sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+        self_queries.append(query(f"local.{n}", "local", d.symbols, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
+                                  frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
+    pair_queries = []  # (coupling, query)
     for (t, s), cd in der.couplings.items():
         dt, ds = der.subsystems[t], der.subsystems[s]
         frob2 = sp.expand(sp.Add(*[e ** 2 for e in dt.P * cd.DG]))
@@ -107,20 +106,25 @@ def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
                       for side, n, part in (("target", t, parts[0]), ("source", s, parts[1]))]
         else:
             pieces = [(f"local_gain.{t}.{s}", None, frob2)]
-        total = Fraction(0)
         for id_, n, part in pieces:
+            if part == 0:
+                continue
             names_ = [n] if n else [t, s]
             syms = [x for m in names_ for x in der.subsystems[m].symbols]
             box = {k: v for m in names_ for k, v in qbox(ctx, m, c[m]).items()}
             region = [Constraint(ctx.candidates["quadratic"][m].V, None, c[m]) for m in names_]
-            if part == 0:
-                continue
-            e = ctx.ledger.sup(query(id_, "local_gain", syms, box, region, part, {}, ctx.coupling_origin(t, s),
-                                     {"target": t, "source": s, "levels": [c[t], c[s]]}), ctx.gain_tol)
-            if e.answer == "UNKNOWN":
-                return LocalResult(False, c, None)
-            total += Fraction(e.bound) if e.answer == "BOUNDED" else 0
-        r_pair[(t, s)] = sqrt_upper(total)
+            pair_queries.append(((t, s), query(id_, "local_gain", syms, box, region, part, {},
+                                               ctx.coupling_origin(t, s),
+                                               {"target": t, "source": s, "levels": [c[t], c[s]]})))
+    answers = ctx.ledger.sup_many(self_queries + [q for _, q in pair_queries], ctx.gain_tol)
+    if any(e.answer == "UNKNOWN" for e in answers):
+        return LocalResult(False, c, None)
+    r_self = {n: sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+              for n, e in zip(names, answers)}
+    totals = {key: Fraction(0) for key in der.couplings}
+    for (key, _q), e in zip(pair_queries, answers[len(names):]):
+        totals[key] += Fraction(e.bound) if e.answer == "BOUNDED" else 0
+    r_pair = {key: sqrt_upper(total) for key, total in totals.items()}
     bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n))
               for n in names}
     lam = build_lambda(names, bounds, r_self, r_pair)
@@ -162,32 +166,56 @@ def source_states(ctx) -> set:
     return cached
 
 
-def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
-    """A certified box enclosing {x in box_j : V_j(x) <= level}."""
+def _source_box_queries(ctx, kind: str, name: str, level: Fraction) -> list:
+    """[(state, sign, query)] bounding ±x_k over {V_name <= level} for the states couplings read."""
     d = ctx.der.subsystems[name]
     syms = d.symbols
     full = box_of(ctx.ir, name, syms)
     cand = ctx.candidates[kind][name]
-    if kind == "quadratic":
-        return ellipsoid_box(d.P, syms, level, full)
     used = source_states(ctx)
-    out = {}
-    for k, s in enumerate(syms):
+    out = []
+    for s in syms:
         if s not in used:  # no coupling reads this state: the subsystem's box is enough
-            out[s] = full[s]
             continue
-        bounds = []
         for sign in (1, -1):
-            e = ctx.ledger.sup(query(f"srcbox.{kind}.{name}.{s.name.split('.')[-1]}{'+' if sign > 0 else '-'}",
-                                     "box", syms, full, [Constraint(cand.V, None, level)], sign * s, cand.functions,
-                                     ctx.origin(name), {"subsystem": name, "level": level}), ctx.box_tol)
-            if e.answer == "EMPTY":
-                bounds.append(Fraction(0))
-            elif e.answer != "BOUNDED":
-                bounds.append(full[s][1] if sign > 0 else -full[s][0])
-            else:
-                bounds.append(Fraction(e.bound))
-        hi, neg_lo = bounds
+            out.append((s, sign, query(f"srcbox.{kind}.{name}.{s.name.split('.')[-1]}{'+' if sign > 0 else '-'}",
+                                       "box", syms, full, [Constraint(cand.V, None, level)], sign * s, cand.functions,
+                                       ctx.origin(name), {"subsystem": name, "level": level})))
+    return out
+
+
+def source_boxes(ctx, kind: str, levels: dict[str, Fraction]) -> dict[str, dict]:
+    """source_box for every subsystem, the queries of all of them decided as one batch."""
+    if kind == "quadratic":
+        return {n: source_box(ctx, kind, n, lv) for n, lv in levels.items()}
+    plans = {n: _source_box_queries(ctx, kind, n, lv) for n, lv in levels.items()}
+    answers = iter(ctx.ledger.sup_many([q for plan in plans.values() for _s, _sign, q in plan], ctx.box_tol))
+    return {n: _box_from(ctx, n, [(s, sign, next(answers)) for s, sign, _q in plan]) for n, plan in plans.items()}
+
+
+def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
+    """A certified box enclosing {x in box_j : V_j(x) <= level}."""
+    d = ctx.der.subsystems[name]
+    if kind == "quadratic":
+        return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, name, d.symbols))
+    return _box_from(ctx, name, [(s, sign, ctx.ledger.sup(q, ctx.box_tol))
+                                 for s, sign, q in _source_box_queries(ctx, kind, name, level)])
+
+
+def _box_from(ctx, name: str, answers) -> dict:
+    """The subsystem's box, narrowed on each state by the certified bounds of ±x_k."""
+    full = box_of(ctx.ir, name, ctx.der.subsystems[name].symbols)
+    found: dict = {}
+    for s, sign, e in answers:
+        if e.answer == "EMPTY":
+            found[(s, sign)] = Fraction(0)
+        elif e.answer != "BOUNDED":
+            found[(s, sign)] = full[s][1] if sign > 0 else -full[s][0]
+        else:
+            found[(s, sign)] = Fraction(e.bound)
+    out = dict(full)
+    for s in {s for s, _ in found}:
+        hi, neg_lo = found[(s, 1)], found[(s, -1)]
         out[s] = (max(full[s][0], -neg_lo), min(full[s][1], hi))
     return out
 
@@ -203,23 +231,25 @@ def coupling_terms(ctx, kind: str, target: str):
 
 
 def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction], max_iter: int = 40,
-          stall: float = 1e-4, guide=None) -> ChainResult:
+          stall: float = 1e-4, guide=None, fail_fast: bool = False) -> ChainResult:
     """guide: a ChainEstimator; its estimated inner levels are tried first as plain band proofs
-    (cheap when they hold with a little room), falling back to the certified sup query."""
+    (cheap when they hold with a little room), falling back to the certified sup query.
+    fail_fast (with a guide): give up instead of falling back, for optional attempts whose failure
+    would cost a long sup query (a failed attempt proves nothing either way)."""
     with ctx.ledger.recording() as rec:
-        res = _chain(ctx, kind, start, target, max_iter, stall, guide)
+        res = _chain(ctx, kind, start, target, max_iter, stall, guide, fail_fast and guide is not None)
     res.entries = rec.entries
     return res
 
 
-def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult:
+def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=False) -> ChainResult:
     names = [s.name for s in ctx.ir.subsystems]
     v = dict(start)
     levels, gains_seq = [dict(v)], []
     for _ in range(max_iter):
         if all(v[n] <= target[n] for n in names):
             return ChainResult(True, kind, start, levels, gains_seq)
-        boxes = {n: source_box(ctx, kind, n, v[n]) for n in names}
+        boxes = source_boxes(ctx, kind, v)
         queries = []
         for n in names:
             cand = ctx.candidates[kind][n]
@@ -239,6 +269,9 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult
                                  cand.V, cand.functions, ctx.origin(n), {"subsystem": n, "outer": v[n], "kind": kind}))
         c = {}
         guess = guide.step(v, target) if guide is not None else None
+        if guess is None and fail_fast:
+            # the (conservative) estimate sees no contraction: try the whole band down to the target
+            guess = {n: float(min(target[n], v[n])) for n in names}
         if guess is not None:
             bands = []
             for n, q in zip(names, queries):
@@ -246,10 +279,13 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None) -> ChainResult
                 ci = min(g + GUIDE_ROOM * (v[n] - g), v[n])  # a little room makes the proof cheap
                 bands.append(replace(q, id=f"reach_band.{n}", region=(Constraint(q.goal, ci, v[n]),),
                                      goal=q.region[1].expr, bound=-ctx.eps, meta={**q.meta, "inner": ci}))
-            for n, e in zip(names, ctx.ledger.prove_many(bands, max_boxes=GUIDE_BOXES)):
+            budget = GUIDE_BOXES // FAIL_FAST_BUDGET_DIVISOR if fail_fast else GUIDE_BOXES
+            for n, e in zip(names, ctx.ledger.prove_many(bands, max_boxes=budget)):
                 if e.answer == "PROVED":
                     c[n] = e.obligation.region[0].lo
         rest = [(n, q) for n, q in zip(names, queries) if n not in c]
+        if fail_fast and rest:
+            return ChainResult(False, kind, start, levels, gains_seq, rest[0][0], "guided band proof failed (fail fast)")
         # tolerance relative to the levels: a violating sliver at the top of a band (the failing case)
         # would otherwise be resolved to 1e-4 at great cost, only to report no contraction
         tol = max(ctx.level_tol, REACH_REL_TOL * float(min(v.values())))
@@ -277,22 +313,23 @@ def add_gains(ctx, res: ChainResult) -> None:
     Computed once the chain is chosen (search attempts skip them): reach_direct does not need them."""
     names = [s.name for s in ctx.ir.subsystems]
     with ctx.ledger.recording() as rec:
-        res.gains = []
-        for v in res.levels[:-1]:
-            boxes = {n: source_box(ctx, res.kind, n, v[n]) for n in names}
-            gains = {}
+        planned = []  # (iteration, (target, source), query): every iteration's gains as one batch
+        for it, v in enumerate(res.levels[:-1]):
+            boxes = source_boxes(ctx, res.kind, v)
             for n in names:
                 cand = ctx.candidates[res.kind][n]
                 syms = ctx.der.subsystems[n].symbols
-                box = boxes[n]
                 for s, term in coupling_terms(ctx, res.kind, n):
                     relaxed, left = relax_sources(term, boxes[s])
                     if left:
                         continue
-                    g = ctx.ledger.sup(query(f"gain.{n}.{s}", "gain", syms, box, [Constraint(cand.V, None, v[n])],
-                                             relaxed, cand.functions, ctx.coupling_origin(n, s),
-                                             {"target": n, "source": s, "levels": [v[n], v[s]]}), ctx.gain_tol)
-                    if g.answer == "BOUNDED":
-                        gains[(n, s)] = Fraction(g.bound)
-            res.gains.append(gains)
+                    planned.append((it, (n, s), query(f"gain.{n}.{s}", "gain", syms, boxes[n],
+                                                      [Constraint(cand.V, None, v[n])], relaxed, cand.functions,
+                                                      ctx.coupling_origin(n, s),
+                                                      {"target": n, "source": s, "levels": [v[n], v[s]]})))
+        answers = ctx.ledger.sup_many([q for _, _, q in planned], ctx.gain_tol)
+        res.gains = [{} for _ in res.levels[:-1]]
+        for (it, key, _q), g in zip(planned, answers):
+            if g.answer == "BOUNDED":
+                res.gains[it][key] = Fraction(g.bound)
     res.entries += rec.entries

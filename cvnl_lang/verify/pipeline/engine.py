@@ -24,8 +24,16 @@ from cvnl_lang.compiler.obligation import Constraint
 SCALE_STEP = Fraction(1, 128)
 # estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
 ESTIMATE_MARGIN = Fraction(1, 50)
-# per-subsystem search: keep this fraction of each estimated raise
-ASCENT_BACKOFF = Fraction(3, 4)
+# per-subsystem search (water-filling on robust estimates): the couplings may use at most
+# (1 - ROBUST) of a subsystem's own decrease; factors start no lower than BASE_FLOOR x the uniform
+# scale and rise by steps from RAISE_FIRST down to RAISE_LAST, within MAX_EVALUATIONS estimates
+ROBUST = 0.05
+# uniform search: after a certified scale, try this many grid steps above it
+UNIFORM_CLIMB = 1
+BASE_FLOOR = Fraction(3, 4)
+RAISE_FIRST = Fraction(1, 16)
+RAISE_LAST = Fraction(1, 512)
+MAX_EVALUATIONS = 200
 
 
 @dataclass
@@ -77,11 +85,15 @@ def _scaled(levels: dict, s) -> dict:
 
 
 def step0(ctx, kinds: list[str]) -> dict[str, dict[str, IsolatedLevels]]:
-    out = {"quadratic": {n.name: quadratic_isolated(ctx, n.name) for n in ctx.ir.subsystems}}
-    for k in kinds:
-        if k != "quadratic":
-            out[k] = {n.name: learned_isolated(ctx, n.name, k, out["quadratic"][n.name]) for n in ctx.ir.subsystems}
-    return out
+    """Each subsystem's certificates, the subsystems side by side (their queries are independent)."""
+    names = [n.name for n in ctx.ir.subsystems]
+
+    def one(name):
+        quad = quadratic_isolated(ctx, name)
+        return {"quadratic": quad, **{k: learned_isolated(ctx, name, k, quad) for k in kinds if k != "quadratic"}}
+
+    per = dict(zip(names, ctx.ledger.map_threads(one, names)))
+    return {k: {n: per[n][k] for n in names} for k in ["quadratic"] + [k for k in kinds if k != "quadratic"]}
 
 
 def step1(ctx, iso_q: dict[str, IsolatedLevels]) -> StepRecord:
@@ -129,6 +141,15 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
             break
         res = chain_mod.chain(ctx, kind, _scaled(iso_outer, s), target, guide=est)
         if res.ok:
+            # the estimate errs on the safe side: climb the grid while the certified chain still closes
+            for _up in range(UNIFORM_CLIMB):
+                if s + SCALE_STEP > 1:
+                    break
+                higher = chain_mod.chain(ctx, kind, _scaled(iso_outer, s + SCALE_STEP), target, guide=est,
+                                         fail_fast=True)
+                if not higher.ok:
+                    break
+                s, res = s + SCALE_STEP, higher
             uniform = StepRecord(step_name, True, res.start, s, time.perf_counter() - t0, {"chain": res})
             break
         # step back by doubling decrements (1, 2, 4, ... grid steps): estimates can be far off
@@ -139,57 +160,92 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
                              {"reason": "no certified uniform scale"})
     if search == "uniform":
         return uniform, None
-    # Per-subsystem: raise each start level on its own (coordinate ascent on estimates), then certify.
-    t1 = time.perf_counter()
-    base_s = uniform.scale if uniform.ok else Fraction(0)
-    factors = {n: base_s for n in names}
-    for _sweep in range(2):
-        for n in names:
-            def ok_n(f, n=n):
-                trial = dict(factors)
-                trial[n] = Fraction(f).limit_denominator(1 << 20)
-                return est_ok({m: trial[m] * iso_outer[m] for m in names})
-            lo = float(factors[n])
-            f = bisect_uniform(ok_n, lo, 1.0, float(SCALE_STEP) / 2)
-            if f is not None and f > lo:
-                # back off from the estimated edge: right at it the certified run rarely closes
-                factors[n] = factors[n] + (Fraction(f).limit_denominator(1 << 20) - factors[n]) * ASCENT_BACKOFF
-    best = None
-    for _attempt in range(3):
-        start = {n: factors[n] * iso_outer[n] for n in names}
-        if all(factors[n] <= base_s for n in names):
-            break
-        res = chain_mod.chain(ctx, kind, start, target, guide=est)
-        if res.ok:
-            best = StepRecord(step_name, True, res.start, None, time.perf_counter() - t1,
-                              {"chain": res, "factors": factors})
-            break
-        # step back: shrink the factors that were raised, most where the chain failed
-        for n in names:
-            if factors[n] > base_s:
-                shrink = Fraction(1, 4) if n == res.failed_at else Fraction(1, 2)
-                factors[n] = base_s + (factors[n] - base_s) * shrink
-    if best is None:
-        best = StepRecord(step_name + "/per_subsystem", uniform.ok, uniform.levels, None, time.perf_counter() - t1,
-                          {"chain": uniform.detail.get("chain"), "factors": {n: base_s for n in names},
-                           "note": "per-subsystem search found nothing beyond the uniform scale"})
-    else:
-        best.name = step_name + "/per_subsystem"
+    best = per_subsystem_search(ctx, kind, est, iso_outer, target, uniform, step_name)
     if search == "per_subsystem":
         return best, None
     return uniform, best
 
 
+def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uniform: StepRecord,
+                         step_name: str) -> StepRecord:
+    """Per-subsystem start levels, as fractions f_i of the isolated levels, that maximise the area.
+
+    On robust estimates (the couplings may use at most (1 - ROBUST) of each subsystem's own decrease,
+    so that the certified run, whose enclosures are looser than a grid, still closes) the factors
+    start a little below the uniform scale and rise by water-filling: in each round every subsystem,
+    the one gaining most area first, rises by its own step, which halves when a rise fails. The
+    result is then certified; a failure lowers the raises of the failing subsystem and its sources."""
+    t1 = time.perf_counter()
+    names = list(iso_outer)
+    base_s = uniform.scale if uniform.ok else Fraction(0)
+    sources = {n: {s for (t, s) in ctx.der.couplings if t == n} for n in names}
+
+    def levels(factors):
+        return {n: factors[n] * iso_outer[n] for n in names}
+
+    def ok(factors):
+        return est.chain(levels(factors), target, robust=ROBUST)[0]
+
+    floor = base_s * BASE_FLOOR
+    f0 = base_s
+    while f0 > floor and not ok({n: f0 for n in names}):
+        f0 -= SCALE_STEP / 2
+    factors = {n: max(f0, floor) for n in names}
+    steps = {n: RAISE_FIRST for n in names}
+    evaluations = 0
+    while any(steps[n] >= RAISE_LAST for n in names) and evaluations < MAX_EVALUATIONS:
+        def gain(n):
+            hi = min(Fraction(1), factors[n] + steps[n])
+            return est.area(n, hi * iso_outer[n]) - est.area(n, factors[n] * iso_outer[n])
+        for n in sorted((n for n in names if steps[n] >= RAISE_LAST), key=gain, reverse=True):
+            hi = min(Fraction(1), factors[n] + steps[n])
+            if hi <= factors[n]:
+                steps[n] = Fraction(0)
+                continue
+            evaluations += 1
+            if ok({**factors, n: hi}):
+                factors[n] = hi
+            else:
+                steps[n] /= 2
+    best = None
+    tried = []
+    for _attempt in range(3):
+        if all(factors[n] <= base_s for n in names):
+            break  # nothing above the uniform answer left to certify
+        res = chain_mod.chain(ctx, kind, levels(factors), target, guide=est)
+        tried.append({"factors": {n: str(f) for n, f in factors.items()}, "ok": res.ok, "failed_at": res.failed_at,
+                      "reason": res.reason})
+        if res.ok:
+            best = StepRecord(step_name, True, res.start, None, time.perf_counter() - t1,
+                              {"chain": res, "factors": dict(factors), "attempts": tried,
+                               "estimates": evaluations})
+            break
+        # step back: halve the raises of the failing subsystem and of its sources (all, if unknown)
+        blame = {res.failed_at} | sources[res.failed_at] if res.failed_at else set(names)
+        for n in blame:
+            factors[n] = f0 + (factors[n] - f0) / 2
+    if best is None:
+        best = StepRecord(step_name + "/per_subsystem", uniform.ok, uniform.levels, None, time.perf_counter() - t1,
+                          {"chain": uniform.detail.get("chain"), "factors": {n: base_s for n in names},
+                           "attempts": tried, "estimates": evaluations,
+                           "note": "per-subsystem search found nothing beyond the uniform scale"})
+    else:
+        best.name = step_name + "/per_subsystem"
+    return best
+
+
 def neural_targets(ctx, kind: str, quad_levels: dict[str, Fraction]) -> dict[str, Fraction] | None:
     """Largest level t_i with {V_i <= t_i} ⊂ {xᵀP_i x <= quad_level_i} (inside Step 2's set)."""
-    out = {}
-    for n, lv in quad_levels.items():
+    names = list(quad_levels)
+    queries = []
+    for n in names:
         cand = ctx.candidates[kind][n]
         syms = ctx.der.subsystems[n].symbols
-        q = query(f"level.{kind}_in_step2.{n}", "neural_incl", syms, box_of(ctx.ir, n, syms),
-                  [Constraint(ctx.candidates["quadratic"][n].V, lv, None)], -cand.V, cand.functions,
-                  ctx.origin(n), {"subsystem": n, "quadratic_level": lv})
-        e = ctx.ledger.sup(q, ctx.level_tol)
+        queries.append(query(f"level.{kind}_in_step2.{n}", "neural_incl", syms, box_of(ctx.ir, n, syms),
+                             [Constraint(ctx.candidates["quadratic"][n].V, quad_levels[n], None)], -cand.V,
+                             cand.functions, ctx.origin(n), {"subsystem": n, "quadratic_level": quad_levels[n]}))
+    out = {}
+    for n, e in zip(names, ctx.ledger.sup_many(queries, ctx.level_tol)):
         if e.answer == "EMPTY":
             out[n] = Fraction(10 ** 9)
         elif e.answer == "BOUNDED":

@@ -50,7 +50,8 @@ class _SubsystemModel:
         axes = [np.linspace(lo, hi, self.side) if hi > lo else np.array([lo]) for lo, hi in bbox]
         mesh = np.meshgrid(*axes, indexing="ij")
         X = np.stack([m.ravel() for m in mesh], axis=1)
-        return X, self.compiled.evaluate(X)
+        vals = self.compiled.evaluate(X)
+        return X, vals + [local_variation(vals[0], tuple(len(a) for a in axes))]
 
     def bbox_of(self, X, mask, bbox) -> np.ndarray:
         """Bounding box of the masked grid points, padded by one cell, inside the full box."""
@@ -60,6 +61,23 @@ class _SubsystemModel:
         lo = np.maximum(X[mask].min(axis=0) - pad, self.full[:, 0])
         hi = np.minimum(X[mask].max(axis=0) + pad, self.full[:, 1])
         return np.stack([lo, hi], axis=1)
+
+
+def local_variation(V: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Per grid point, the largest change of V to a neighbouring grid point: how far above the
+    level a point may lie and still have level-set points within its cell."""
+    grid = V.reshape(shape)
+    out = np.zeros_like(grid)
+    for axis in range(grid.ndim):
+        if grid.shape[axis] < 2:
+            continue
+        d = np.abs(np.diff(grid, axis=axis))
+        lead = [slice(None)] * grid.ndim
+        trail = [slice(None)] * grid.ndim
+        lead[axis], trail[axis] = slice(1, None), slice(None, -1)
+        out[tuple(lead)] = np.maximum(out[tuple(lead)], d)
+        out[tuple(trail)] = np.maximum(out[tuple(trail)], d)
+    return out.ravel()
 
 
 class ChainEstimator:
@@ -87,9 +105,11 @@ class ChainEstimator:
         X, vals = self._eval(n, bbox)
         return X, vals, vals[0] <= level, bbox
 
-    def step(self, v: dict, target: dict, bbox: dict | None = None) -> dict | None:
+    def step(self, v: dict, target: dict, bbox: dict | None = None, robust: float = 0.0) -> dict | None:
         """Estimated inner levels c for outer levels v (one Jacobi iteration), or None when some
-        subsystem would not contract. ``bbox`` (updated in place) carries the grids' boxes."""
+        subsystem would not contract. ``bbox`` (updated in place) carries the grids' boxes.
+        ``robust`` > 0 counts a point as violating unless the couplings use at most a (1 - robust)
+        share of the subsystem's own decrease: a margin for searches that go right to the edge."""
         names = list(self.models)
         bbox = bbox if bbox is not None else {n: self.models[n].full.copy() for n in names}
         eps = float(self.ctx.eps)
@@ -103,12 +123,17 @@ class ChainEstimator:
             X, vals, mask = evals[n]
             vn = float(v[n])
             total = vals[1].copy()
+            if robust > 0:
+                total -= robust * np.minimum(vals[1], 0.0)  # (1 - robust) ∇V·f where it decreases
             for s, ka, kb in self.models[n].couplings:
                 mid, rad = (src[s][:, 0] + src[s][:, 1]) / 2, (src[s][:, 1] - src[s][:, 0]) / 2
                 total += vals[ka]
                 for k, idx in enumerate(kb):
                     total += vals[idx] * mid[k] + np.abs(vals[idx]) * rad[k]
-            viol = mask & (total >= -eps)
+            # the band's top lies between grid points: points within one cell above the level count
+            # too, so a violating sliver thinner than the grid is not missed
+            near = vals[0] <= vn + vals[-1]
+            viol = near & (total >= -eps)
             if viol.any():
                 # the certified sup may exceed the grid maximum by the verifier's tolerance
                 est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
@@ -121,7 +146,8 @@ class ChainEstimator:
                 c[n] = min(float(target[n]), vn)
         return c
 
-    def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4) -> tuple[bool, list[dict]]:
+    def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4,
+              robust: float = 0.0) -> tuple[bool, list[dict]]:
         names = list(self.models)
         v = {n: float(start[n]) for n in names}
         seq = [dict(v)]
@@ -129,7 +155,7 @@ class ChainEstimator:
         for _ in range(max_iter):
             if all(v[n] <= float(target[n]) for n in names):
                 return True, seq
-            c = self.step(v, target, bbox)
+            c = self.step(v, target, bbox, robust)
             if c is None:
                 return False, seq
             progress = max((v[n] - c[n]) / max(v[n], 1e-300) for n in names)

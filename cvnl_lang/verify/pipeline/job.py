@@ -19,7 +19,8 @@ def load_ir(path: Path):
 
 
 def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
-                 console=None, ir=None, jobs=None, executor=None) -> int:
+                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1) -> int:
+    """jobs: worker processes (None: the model's `jobs` option, else fallback_jobs)."""
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
@@ -38,7 +39,7 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     cands = build_candidates(ir, der, weights, out_dir, require_neural=any(
         s == "reach(neural)" for s in ir.strategy.steps))
     search = search or ir.strategy.options.get("level_search", "both")
-    verifier = verifier_for(ir.strategy, solver, timeout, jobs=jobs, executor=executor)
+    verifier = verifier_for(ir.strategy, solver, timeout, jobs=jobs, executor=executor, fallback_jobs=fallback_jobs)
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
     from cvnl_lang.verify.builtin import UnsupportedExpression
@@ -51,6 +52,10 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
         raise ModelError([Diagnostic("E420", f"the built-in verifier cannot evaluate this model: {e}",
                                      ir.subsystems[0].span if ir.subsystems else None,
                                      hint="use the functions listed in LANGUAGE.md, or `--solver dreal`")]) from None
+    finally:
+        close = getattr(verifier, "close", None)
+        if close is not None:
+            close()  # the worker pool lives for the steps only
     eps = Fraction(ir.strategy.margin)
     ctx = Context(ir, der, cands, outcome.ledger, eps=eps, margin=eps)
     areas = {}

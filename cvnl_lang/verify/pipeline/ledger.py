@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -102,7 +104,50 @@ class Ledger:
         self.entries: list[Entry] = []
         self._memo: dict[str, Entry] = {}
         self.hits = 0
-        self._recorders: list[list[Entry]] = []
+        # per thread: the open recorders, and (inside map_threads) the entries decided so far
+        self._local = threading.local()
+
+    @property
+    def _recorders(self) -> list[list[Entry]]:
+        stack = getattr(self._local, "recorders", None)
+        if stack is None:
+            stack = self._local.recorders = []
+        return stack
+
+    def _append(self, e: Entry) -> None:
+        pending = getattr(self._local, "pending", None)
+        (pending if pending is not None else self.entries).append(e)
+
+    def map_threads(self, fn, items) -> list:
+        """[fn(x) for x in items], run in threads when the verifier can decide queries in parallel
+        (each thread's queries go to its worker pool or cluster). Results, recorded entries and the
+        ledger's entry list come out in the order of ``items``, as a sequential run gives them."""
+        items = list(items)
+        n = int(getattr(self.verifier, "parallel", 1) or 1)
+        if n <= 1 or len(items) <= 1:
+            return [fn(x) for x in items]
+        start = getattr(self.verifier, "start", None)
+        if start is not None:
+            start()
+        outer = list(self._recorders)
+
+        def run(x):
+            own: list[Entry] = []
+            self._local.recorders, self._local.pending = [own], []
+            try:
+                return fn(x), own, self._local.pending
+            finally:
+                self._local.recorders, self._local.pending = [], None
+
+        with ThreadPoolExecutor(max_workers=min(n, len(items))) as pool:
+            done = list(pool.map(run, items))
+        out = []
+        for value, used, new in done:
+            for r in outer:
+                r.extend(used)
+            self.entries.extend(new)
+            out.append(value)
+        return out
 
     def recording(self):
         """Context manager collecting every entry used inside it (memo hits included), so a step
@@ -135,7 +180,7 @@ class Ledger:
                   certificate_file=f"cache/{key}.json" if d.get("certificate") is not None else None)
         self.cached += 1
         self._memo[key] = e
-        self.entries.append(e)
+        self._append(e)
         return e
 
     def _store(self, key: str, e: Entry) -> None:
@@ -183,7 +228,7 @@ class Ledger:
         e = Entry(ob.id, ob.kind, True, answer, upper, _frac_text(lower), dt, _leaf_count(res),
                   self._origin(ob), meta=dict(ob.meta), certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
-        self.entries.append(e)
+        self._append(e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e
@@ -240,7 +285,7 @@ class Ledger:
                         **({"reason": res.reason} if getattr(res, "reason", None) else {})},
                   certificate=getattr(res, "certificate", None), obligation=ob)
         self._memo[key] = e
-        self.entries.append(e)
+        self._append(e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e

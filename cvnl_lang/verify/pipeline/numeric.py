@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import sympy as sp
+import torch
 
 from cvnl_lang.compiler.obligation import Obligation
 
@@ -32,19 +33,23 @@ class NumericSup:
 
 def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh", need_grad: bool = True):
     """V(X) and ∇V(X) (None unless need_grad) for a tanh MLP with a linear 1-output final layer;
-    the gradient by one reverse pass (the output is a scalar)."""
-    h, acts = X, []
-    for W, b in layers[:-1]:
-        h = np.tanh(h @ W.T + b)
-        acts.append(h)
-    Wf, bf = layers[-1]
-    v = (h @ Wf.T + bf)[:, 0]
-    if not need_grad:
-        return v, None
-    g = np.broadcast_to(Wf[0], (X.shape[0], Wf.shape[1]))
-    for (W, _b), a in zip(reversed(layers[:-1]), reversed(acts)):
-        g = (g * (1.0 - a * a)) @ W
-    return v, g
+    the gradient by one reverse pass (the output is a scalar). Evaluated with torch in float64:
+    its vectorised tanh is ~3x numpy's here, and these grids are most of a search's time."""
+    if activation != "tanh":
+        raise ValueError(f"unsupported activation {activation!r}")
+    with torch.no_grad():
+        h, acts = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float64)), []
+        for W, b in layers[:-1]:
+            h = torch.tanh(torch.addmm(torch.from_numpy(b), h, torch.from_numpy(W).T))
+            acts.append(h)
+        Wf, bf = (torch.from_numpy(a) for a in layers[-1])
+        v = (h @ Wf.T + bf)[:, 0].numpy()
+        if not need_grad:
+            return v, None
+        g = Wf[0].expand(X.shape[0], Wf.shape[1])
+        for (W, _b), a in zip(reversed(layers[:-1]), reversed(acts)):
+            g = (g * (1.0 - a * a)) @ torch.from_numpy(W)
+        return v, g.numpy()
 
 
 class _Compiled:

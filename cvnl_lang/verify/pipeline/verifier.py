@@ -2,9 +2,14 @@
 
 ``BuiltinVerifier`` calls the sound branch and bound; its budget comes from the model's strategy
 (per-obligation ``timeout``, ``max_boxes``). An exhausted budget gives UNKNOWN, never a proof.
+
+With ``jobs > 1`` the independent queries of a batch (``sup_many``/``prove_many``) and the
+single queries issued from the pipeline's worker threads (``Ledger.map_threads``) run on one
+process pool kept for the run; a query from the main thread alone runs in this process.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import replace
 
 
@@ -16,22 +21,56 @@ class BuiltinVerifier:
         # jobs > 1: independent queries go to a pool of worker processes (one torch thread each);
         # executor: any object with sup_many(obs, tol, options), e.g. a Dask-backed one.
         self.jobs, self.executor = int(jobs), executor
+        self._pool = None
+        self._pool_lock = threading.Lock()
         kw = {"time_limit_s": float(timeout_s)}
         if max_boxes is not None:
             kw["max_boxes"] = int(max_boxes)
         self.options = VerifierOptions(**kw)
 
+    @property
+    def parallel(self) -> int:
+        """How many queries may usefully run at once (the pipeline sizes its thread pools by it)."""
+        if self.executor is not None:
+            return max(2, self.jobs)
+        return self.jobs
+
+    def pool(self):
+        with self._pool_lock:
+            if self._pool is None:
+                from cvnl_lang.verify.builtin.parallel import WorkerPool
+                self._pool = WorkerPool(self.jobs)
+            return self._pool
+
+    def start(self) -> None:
+        """Fork the workers now (call from the main thread before any worker thread starts)."""
+        if self.executor is None and self.jobs > 1:
+            self.pool()
+
+    def close(self) -> None:
+        with self._pool_lock:
+            if self._pool is not None:
+                self._pool.close()
+                self._pool = None
+
+    def _off_main_thread(self) -> bool:
+        return threading.current_thread() is not threading.main_thread()
+
     def sup(self, ob, tol):
+        if self.executor is not None and self._off_main_thread():
+            return self.executor.sup_many([ob], tol, self.options)[0]
+        if self.jobs > 1 and self._off_main_thread():
+            return self.pool().sup(ob, tol, self.options)
         from cvnl_lang.verify.builtin import sup
         return sup(ob, tol, self.options)
 
     def sup_many(self, obs, tol):
         if self.executor is not None:
             return self.executor.sup_many(obs, tol, self.options)
-        from cvnl_lang.verify.builtin import sup, sup_many
-        if self.jobs <= 1:
+        from cvnl_lang.verify.builtin import sup
+        if self.jobs <= 1 or len(obs) <= 1:
             return [sup(o, tol, self.options) for o in obs]
-        return sup_many(obs, tol, min(self.jobs, len(obs)), self.options)
+        return self.pool().sup_many(obs, tol, self.options)
 
     def _opts(self, max_boxes=None):
         if max_boxes is None:
@@ -42,22 +81,27 @@ class BuiltinVerifier:
         opts = self._opts(max_boxes)
         if self.executor is not None and hasattr(self.executor, "prove_many"):
             return self.executor.prove_many(obs, opts)
-        from cvnl_lang.verify.builtin import prove, prove_many
-        if self.jobs <= 1:
+        from cvnl_lang.verify.builtin import prove
+        if self.jobs <= 1 or len(obs) <= 1:
             return [prove(o, opts) for o in obs]
-        return prove_many(obs, min(self.jobs, len(obs)), opts)
+        return self.pool().prove_many(obs, opts)
 
     def prove(self, ob, max_boxes=None):
+        opts = self._opts(max_boxes)
+        if self.executor is not None and hasattr(self.executor, "prove_many") and self._off_main_thread():
+            return self.executor.prove_many([ob], opts)[0]
+        if self.jobs > 1 and self._off_main_thread():
+            return self.pool().prove(ob, opts)
         from cvnl_lang.verify.builtin import prove
-        return prove(ob, self._opts(max_boxes))
+        return prove(ob, opts)
 
 
 def verifier_for(strategy, override: str | None = None, timeout: float | None = None, jobs: int | None = None,
-                 executor=None):
+                 executor=None, fallback_jobs: int = 1):
     solver = override or strategy.solver
     t = timeout if timeout is not None else float(strategy.options.get("timeout", 60))
     if solver == "builtin":
-        j = jobs if jobs is not None else int(strategy.options.get("jobs", 1))
+        j = jobs if jobs is not None else int(strategy.options.get("jobs", fallback_jobs))
         return BuiltinVerifier(t, strategy.options.get("max_boxes"), jobs=j, executor=executor)
     if solver == "dreal":
         from cvnl_lang.verify.pipeline.dreal_verifier import DrealVerifier

@@ -9,6 +9,7 @@ Weights print as the exact decimal of their float64 value; exact zero weights ar
 """
 from __future__ import annotations
 
+import hashlib
 from fractions import Fraction
 
 from cvnl_lang.compiler.backends.smtlib.numerals import real_literal
@@ -26,7 +27,37 @@ def _lin(terms: list[tuple[float, str]], bias: float | None) -> str:
     return parts[0] if len(parts) == 1 else "(+ " + " ".join(parts) + ")"
 
 
+# A run emits hundreds of files over the same few networks; printing a 2x30 net and its gradient
+# exactly takes ~0.2 s, so the text is kept per (network contents, dialect). Bounded: a long-lived
+# process that prints many networks drops the oldest.
+_MEMO: dict[tuple, tuple[list[str], frozenset[str]]] = {}
+_MEMO_LIMIT = 256
+
+
+def _memo_key(nf, printer: Printer, with_gradient: bool) -> tuple:
+    digest = hashlib.sha256()
+    for W, b in nf.layers:
+        digest.update(repr((W.shape, b.shape)).encode())
+        digest.update(W.astype("<f8").tobytes())
+        digest.update(b.astype("<f8").tobytes())
+    return (nf.name, nf.activation, len(nf.inputs), digest.hexdigest(), printer.dialect.name, with_gradient)
+
+
 def neural_macros(nf, printer: Printer, with_gradient: bool = True) -> list[str]:
+    key = _memo_key(nf, printer, with_gradient)
+    hit = _MEMO.get(key)
+    if hit is None:
+        fresh = Printer(printer.dialect, printer.functions)  # records exactly what these macros use
+        lines = _neural_macros(nf, fresh, with_gradient)
+        hit = (lines, frozenset(fresh.used))
+        if len(_MEMO) >= _MEMO_LIMIT:
+            _MEMO.pop(next(iter(_MEMO)))
+        _MEMO[key] = hit
+    printer.used |= hit[1]  # the elementary functions the macros call, as a fresh print would record
+    return list(hit[0])
+
+
+def _neural_macros(nf, printer: Printer, with_gradient: bool) -> list[str]:
     n_in = len(nf.inputs)
     params = " ".join(f"(in{m} Real)" for m in range(n_in))
     args = " ".join(f"in{m}" for m in range(n_in))

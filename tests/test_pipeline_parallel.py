@@ -1,0 +1,51 @@
+"""Worker processes change where queries run, never what is certified: the toy model verified with
+one job and with two (step 0 in threads over a process pool, batches in parallel) gives the same
+certificate, obligations in the same order."""
+from __future__ import annotations
+
+import json
+
+from cvnl_lang.cli import main
+
+
+def _core(out):
+    cert = json.loads((out / "certificate.json").read_text())
+    steps = [{k: s.get(k) for k in ("name", "ok", "levels", "scale")} for s in cert["steps"]]
+    answers = [(o["id"], o["answer"], o.get("bound")) for o in cert["obligations"]]
+    return cert["result"], cert["region"], steps, answers
+
+
+def test_two_jobs_give_the_one_job_certificate(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main(["verify", "examples/toy/toy2.net", "-o", str(one), "--no-plots", "--jobs", "1"]) == 0
+    assert main(["verify", "examples/toy/toy2.net", "-o", str(two), "--no-plots", "--jobs", "2"]) == 0
+    a, b = _core(one), _core(two)
+    assert a[0] == b[0] == "certified"
+    assert a == b
+    assert len(a[3]) > 10
+
+
+def test_threads_keep_each_subsystems_recorded_answers(tmp_path):
+    """Step 0 runs subsystems side by side: each one's levels rest on its own queries only."""
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.semantics import load_model
+    from cvnl_lang.verify.pipeline.engine import Context, step0
+    from cvnl_lang.verify.pipeline.ledger import Ledger
+    from cvnl_lang.verify.pipeline.setup import build_candidates
+    from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+    from fractions import Fraction
+    ir = load_model("examples/toy/toy2.net")
+    der = derive(ir)
+    verifier = BuiltinVerifier(60.0, jobs=2)
+    try:
+        ledger = Ledger(verifier)
+        ctx = Context(ir, der, build_candidates(ir, der), ledger, eps=Fraction(1, 10 ** 4), margin=Fraction(1, 10 ** 4))
+        with ledger.recording() as outer:
+            iso = step0(ctx, ["quadratic"])
+    finally:
+        verifier.close()
+    for name, lv in iso["quadratic"].items():
+        assert lv.ok and lv.entries
+        assert all(e.meta.get("subsystem") == name for e in lv.entries), name
+    assert len(outer.entries) == sum(len(lv.entries) for lv in iso["quadratic"].values())
+    assert [e.id for e in ledger.entries] == [e.id for lv in iso["quadratic"].values() for e in lv.entries]
