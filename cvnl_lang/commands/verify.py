@@ -16,6 +16,9 @@ def add_arguments(p):
     p.add_argument("--jobs", type=int, help="worker processes for independent obligations "
                                              "(default: the model's `jobs`, else one per CPU core)")
     p.add_argument("--scheduler", help="send obligations to a Dask cluster at this address (tcp://HOST:PORT)")
+    p.add_argument("--incremental", action="store_true",
+                   help="start from the levels of OUT/certificate.json and keep them where they still "
+                        "certify (with OUT/cache, an edit re-decides only what depends on it)")
 
 
 def run(args) -> int:
@@ -26,7 +29,8 @@ def run(args) -> int:
         executor = DaskExecutor(args.scheduler)
     return verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
                         search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
-                        jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor)
+                        jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
+                        incremental=args.incremental)
 
 
 

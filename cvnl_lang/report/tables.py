@@ -47,14 +47,17 @@ def build_report(ctx, outcome) -> dict:
     return {"network": ctx.ir.network, "result": outcome.result, "rows": rows, "final": final,
             "final_area": final_area, "final_total_area": sum(final_area.values()),
             "timings": outcome.timings, "wall_s": outcome.wall_s, "notes": outcome.notes,
-            "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits}
+            "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits,
+            "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
+            "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
 
 
 def render_markdown(rep: dict) -> str:
     names = list(rep["final"])
     out = [f"# cvnl verification report: {rep['network']}", "", f"**Result: {rep['result']}**", ""]
     out.append(f"Total certified area (interconnected, final): **{rep['final_total_area']:.2f}**; "
-               f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits).")
+               f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits, "
+               f"{rep['from_cache']} from the answer cache, {rep['decided']} decided in this run).")
     out.append("")
     out.append("| step | ok | scale | total area | wall (s) | " + " | ".join(names) + " |")
     out.append("|---|---|---|---|---|" + "---|" * len(names))

@@ -67,6 +67,7 @@ def step_json(step) -> dict:
     if ch is not None:
         d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]
         d["gains"] = [{f"{t}.{s}": _f(g) for (t, s), g in gs.items()} for gs in ch.gains]
+        d["chain_mode"] = "fail_fast" if getattr(ch, "fail_fast", False) else "full"
     if "factors" in det:
         d["factors"] = {k: _f(v) for k, v in det["factors"].items()}
     if "target" in det:

@@ -197,8 +197,16 @@ class BoxEvaluator:
                 return X, f
             if X <= 0:
                 return -X, Form(-f.c, [-x for x in f.g], f.r)
+            # Mixed signs. For u >= l (l < 0): |u| = u + e with e in [0, 2|l|]; for u <= h: |u| = -u + e
+            # with e in [0, 2h]. arb's ball radii carry ~30 bits, so an enclosure [0, h] comes back as
+            # [-h 2^-30, h]: the side form keeps the linear part where the constant form would drop it.
             Y = X.abs_upper()
-            return _from_interval(arb(0), Y), self.normalise(Y / 2, [arb(0)] * self.n, (Y / 2).abs_upper())
+            l, h = (-X.lower()).abs_upper(), X.upper().abs_upper()
+            const = self.normalise(Y / 2, [arb(0)] * self.n, (Y / 2).abs_upper())
+            side = (self.normalise(f.c + l, list(f.g), arb(f.r) + l) if l <= h else
+                    self.normalise(-f.c + h, [-x for x in f.g], arb(f.r) + h))
+            best = side if self.frange(side).rad() < self.frange(const).rad() else const
+            return _from_interval(arb(0), Y), best
         if isinstance(e, AppliedUndef):
             st = self._mlp(e)
             return st["V"]

@@ -8,7 +8,8 @@ Checks, sharing no evaluation code with the torch verifier:
   3. every leaf passes its test in ball arithmetic: "goal" (test 0): the goal's enclosure is
      <= bound (the certificate's exact rational, which must not exceed the obligation's bound
      when the obligation has one); "region" (test k >= 1): constraint k-1's enclosure misses
-     [lo, hi].
+     [lo, hi]. A leaf whose enclosure here is too loose is bisected (LEAF_SPLIT_BUDGET boxes at
+     most) and passes when every piece passes the same test.
 Product certificates (separable goals) are dispatched to ``product.recheck_product``.
 """
 from __future__ import annotations
@@ -54,6 +55,50 @@ def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
     return True, "leaves partition the root box"
 
 
+# A leaf the verifier closed may need a little more room in ball arithmetic (arb's enclosures are
+# not the torch path's, and some are looser): such a leaf is then checked as a union of sub-boxes
+# (bisected here, up to this many evaluations per leaf). Every sub-box must pass the leaf's own
+# test, so the claim re-checked is exactly the certificate's; only the work to show it grows.
+LEAF_SPLIT_BUDGET = 256
+
+
+def _test_box(ob, lo, hi, t, bound_arb) -> bool:
+    ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
+    if t == 0:
+        if bound_arb is None:
+            return False
+        X, _ = ev.eval(ob.goal)
+        return X.is_finite() and bool(X <= bound_arb)
+    if 1 <= t <= len(ob.region):
+        c = ob.region[t - 1]
+        X, _ = ev.eval(c.expr)
+        return X.is_finite() and ((c.lo is not None and bool(X < _q(Fraction(c.lo)))) or
+                                  (c.hi is not None and bool(X > _q(Fraction(c.hi)))))
+    return False
+
+
+def _leaf_passes(ob, lo, hi, t, bound_arb) -> bool:
+    """The leaf's test holds on the whole leaf, shown directly or on a bisection of it."""
+    if not 0 <= t <= len(ob.region):
+        return False
+    stack, spent = [(list(lo), list(hi))], 0
+    while stack:
+        a, b = stack.pop()
+        spent += 1
+        if spent > LEAF_SPLIT_BUDGET:
+            return False
+        if _test_box(ob, a, b, t, bound_arb):
+            continue
+        d = max(range(len(a)), key=lambda k: b[k] - a[k])
+        mid = (a[d] + b[d]) * 0.5
+        if not a[d] < mid < b[d]:
+            return False
+        b1, a2 = list(b), list(a)
+        b1[d], a2[d] = mid, mid
+        stack += [(a2, b), (a, b1)]
+    return True
+
+
 def _check_leaves(args) -> list[str]:
     """Failures among (leaf box, test) items; run in worker processes when ``jobs`` > 1."""
     ob, items, bound, max_failures = args
@@ -62,21 +107,7 @@ def _check_leaves(args) -> list[str]:
     try:
         for box, t in items:
             lo, hi = list(box[0::2]), list(box[1::2])
-            ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
-            if t == 0:
-                if bound_arb is None:
-                    ok = False
-                else:
-                    X, _ = ev.eval(ob.goal)
-                    ok = X.is_finite() and bool(X <= bound_arb)
-            elif 1 <= t <= len(ob.region):
-                c = ob.region[t - 1]
-                X, _ = ev.eval(c.expr)
-                ok = X.is_finite() and ((c.lo is not None and bool(X < _q(Fraction(c.lo)))) or
-                                        (c.hi is not None and bool(X > _q(Fraction(c.hi)))))
-            else:
-                ok = False
-            if not ok:
+            if not _leaf_passes(ob, lo, hi, t, bound_arb):
                 fail.append(f"leaf {list(box)} fails its test {t}")
                 if len(fail) >= max_failures:
                     break

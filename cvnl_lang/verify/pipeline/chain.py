@@ -19,7 +19,7 @@ import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.verify.pipeline.isolated import above, to_fraction
-from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p
+from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p, is_certified
 from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, relax_sources
 
 
@@ -72,9 +72,10 @@ class LocalResult:
     entries: list = field(default_factory=list)
 
 
-def network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
+def network_local(ctx, c: dict[str, Fraction], p_hint: dict[str, Fraction] | None = None) -> LocalResult:
+    """p_hint: a p to keep if it still certifies (an incremental run keeps the targets it had)."""
     with ctx.ledger.recording() as rec:
-        res = _network_local(ctx, c)
+        res = _network_local(ctx, c, p_hint)
     res.entries = rec.entries
     return res
 
@@ -85,7 +86,7 @@ def qbox(ctx, n: str, level: Fraction) -> dict:
     return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, n, d.symbols))
 
 
-def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
+def _network_local(ctx, c: dict[str, Fraction], p_hint=None) -> LocalResult:
     """r_ii and r_ij for the levels c (all queries independent: decided as one batch), then Λ and p."""
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
@@ -128,7 +129,11 @@ def _network_local(ctx, c: dict[str, Fraction]) -> LocalResult:
     bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n))
               for n in names}
     lam = build_lambda(names, bounds, r_self, r_pair)
-    p = find_p(lam, [c[n] for n in names])
+    p = None
+    if p_hint is not None and set(p_hint) == set(names):
+        hint = [Fraction(p_hint[n]) for n in names]
+        p = hint if is_certified(lam, hint, [c[n] for n in names]) else None
+    p = p or find_p(lam, [c[n] for n in names])
     return LocalResult(p is not None, c, dict(zip(names, p)) if p else None, r_self, r_pair, lam)
 
 
@@ -143,6 +148,7 @@ class ChainResult:
     failed_at: str | None = None
     reason: str = ""
     entries: list = field(default_factory=list)
+    fail_fast: bool = False   # the mode it ran in: a rerun in the same mode asks the same queries
 
 
 def ellipsoid_box(P: sp.Matrix, syms, level: Fraction, full: dict) -> dict:
@@ -239,6 +245,7 @@ def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction
     with ctx.ledger.recording() as rec:
         res = _chain(ctx, kind, start, target, max_iter, stall, guide, fail_fast and guide is not None)
     res.entries = rec.entries
+    res.fail_fast = fail_fast and guide is not None
     return res
 
 

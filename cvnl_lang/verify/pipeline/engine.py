@@ -96,11 +96,28 @@ def step0(ctx, kinds: list[str]) -> dict[str, dict[str, IsolatedLevels]]:
     return {k: {n: per[n][k] for n in names} for k in ["quadratic"] + [k for k in kinds if k != "quadratic"]}
 
 
-def step1(ctx, iso_q: dict[str, IsolatedLevels]) -> StepRecord:
+def reused_levels(previous: dict | None, cap: dict[str, Fraction]) -> dict[str, Fraction] | None:
+    """A previous run's levels, each capped by this run's isolated level (an edited subsystem's
+    set may have shrunk); None when the previous run does not cover exactly these subsystems."""
+    if not previous or set(previous) != set(cap):
+        return None
+    return {n: min(Fraction(previous[n]), cap[n]) for n in cap}
+
+
+def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -> StepRecord:
     """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c.
-    The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure)."""
+    The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure).
+    ``previous`` ({"c": levels, "p": p} of an earlier run): tried first, and kept if it still certifies."""
     t0 = time.perf_counter()
     base = {n: lv.inner for n, lv in iso_q.items()}
+    again = reused_levels((previous or {}).get("c"), base)
+    if again is not None:
+        r = chain_mod.network_local(ctx, again, p_hint=(previous or {}).get("p"))
+        if r.ok:
+            return StepRecord("local", True, r.p, None, time.perf_counter() - t0,
+                              {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
+                               "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries,
+                               "reused": True})
     est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000)))
 
     def est_ok(s):
@@ -124,11 +141,20 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels]) -> StepRecord:
 
 
 def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str, Fraction], search: str,
-               step_name: str) -> tuple[StepRecord, StepRecord | None]:
-    """Uniform search (paper) and, if asked, per-subsystem levels; both certified."""
+               step_name: str, previous: dict | None = None) -> tuple[StepRecord, StepRecord | None]:
+    """Uniform search (paper) and, if asked, per-subsystem levels; both certified.
+    ``previous`` ({"levels": an earlier run's start levels, "fail_fast": its chain's mode}): tried
+    first, in the same mode; if the chain still closes from them, no search runs, so an edit
+    re-decides only the queries whose content it changed."""
     t0 = time.perf_counter()
     est = ChainEstimator(ctx, kind)
     names = list(iso_outer)
+    again = reused_levels((previous or {}).get("levels"), iso_outer)
+    if again is not None:
+        res = chain_mod.chain(ctx, kind, again, target, guide=est, fail_fast=bool(previous.get("fail_fast")))
+        if res.ok:
+            return StepRecord(step_name + "/reused", True, res.start, None, time.perf_counter() - t0,
+                              {"chain": res, "reused": True}), None
 
     def est_ok(levels):
         return est.chain(levels, target)[0]

@@ -19,8 +19,10 @@ def load_ir(path: Path):
 
 
 def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
-                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1) -> int:
-    """jobs: worker processes (None: the model's `jobs` option, else fallback_jobs)."""
+                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1, incremental=False) -> int:
+    """jobs: worker processes (None: the model's `jobs` option, else fallback_jobs).
+    incremental: start from the levels of OUT/certificate.json (an earlier run of this network) and
+    keep them where they still certify: with the answer cache, an edit re-decides only its dependents."""
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
@@ -43,10 +45,20 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
     from cvnl_lang.verify.builtin import UnsupportedExpression
+    from cvnl_lang.verify.pipeline.run import previous_levels
+    previous = {}
+    if incremental:
+        try:
+            earlier = json.loads((out_dir / "certificate.json").read_text())
+        except (OSError, ValueError):
+            earlier = None
+        if earlier is not None and earlier.get("network") == ir.network:
+            previous = previous_levels(earlier)
+        say(f"incremental: {'starting from the levels of the earlier certificate' if previous else 'no earlier certified run of this network in ' + str(out_dir)}")
     try:
         with _progress(console) as on_event:
             outcome = run_strategy(ir, der, cands, verifier, search=search, cache_dir=out_dir / "cache",
-                                   on_event=on_event)
+                                   on_event=on_event, previous=previous)
     except UnsupportedExpression as e:  # e.g. a function the built-in verifier has no enclosure for
         from cvnl_lang.diagnostics import Diagnostic, ModelError
         raise ModelError([Diagnostic("E420", f"the built-in verifier cannot evaluate this model: {e}",

@@ -104,6 +104,7 @@ class Ledger:
         self.entries: list[Entry] = []
         self._memo: dict[str, Entry] = {}
         self.hits = 0
+        self.decided: list[Entry] = []  # answers the verifier computed in this run (not memo or cache)
         # per thread: the open recorders, and (inside map_threads) the entries decided so far
         self._local = threading.local()
 
@@ -227,6 +228,7 @@ class Ledger:
         lower = res.lower if res.lower not in (None, float("-inf")) else None
         e = Entry(ob.id, ob.kind, True, answer, upper, _frac_text(lower), dt, _leaf_count(res),
                   self._origin(ob), meta=dict(ob.meta), certificate=getattr(res, "certificate", None), obligation=ob)
+        self.decided.append(e)
         self._memo[key] = e
         self._append(e)
         self._store(key, e)
@@ -284,6 +286,7 @@ class Ledger:
                   meta={**ob.meta, **({"counterexample": res.counterexample} if res.counterexample else {}),
                         **({"reason": res.reason} if getattr(res, "reason", None) else {})},
                   certificate=getattr(res, "certificate", None), obligation=ob)
+        self.decided.append(e)
         self._memo[key] = e
         self._append(e)
         self._store(key, e)

@@ -32,8 +32,27 @@ def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
     return kinds
 
 
+def previous_levels(certificate: dict | None) -> dict:
+    """From an earlier certificate of the same network: {"local": {"c", "p"}, "reach(kind)":
+    {"levels": start levels of the chosen step, "fail_fast": its chain's mode}}; {} when there is
+    none. Levels are exact rational strings."""
+    if not certificate or certificate.get("result") != "certified":
+        return {}
+    out = {}
+    for step in certificate.get("steps", []):
+        name = step.get("name", "")
+        if name == "local" and step.get("ok") and step.get("c") and step.get("p"):
+            out["local"] = {"c": step["c"], "p": step["p"]}
+        elif name.startswith("reach(") and step.get("ok") and step.get("chosen") is True and step.get("levels"):
+            out[name.split("/")[0]] = {"levels": step["levels"], "fail_fast": step.get("chain_mode") == "fail_fast"}
+    return out
+
+
 def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", tol: float = 1e-4,
-                 cache_dir=None, on_event=None) -> Outcome:
+                 cache_dir=None, on_event=None, previous: dict | None = None) -> Outcome:
+    """previous: ``previous_levels`` of an earlier run (incremental mode): its levels are tried
+    first and kept where they still certify, so only what an edit changed is decided again."""
+    previous = previous or {}
     t_all = time.perf_counter()
     st = ir.strategy
     eps = Fraction(st.margin)
@@ -52,7 +71,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
 
     region = {n: {"candidate": "quadratic", "level": None} for n in names}
-    local = engine.step1(ctx, iso["quadratic"])
+    local = engine.step1(ctx, iso["quadratic"], previous.get("local"))
     steps.append(local)
     timings["local"] = local.wall_s
     if not local.ok:
@@ -62,7 +81,8 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         region[n] = {"candidate": "quadratic", "level": local.levels[n], "step": "local"}
 
     q_outer = {n: iso["quadratic"][n].outer for n in names}
-    uni, best = engine.reach_step(ctx, "quadratic", q_outer, local.levels, search, "reach(quadratic)")
+    uni, best = engine.reach_step(ctx, "quadratic", q_outer, local.levels, search, "reach(quadratic)",
+                                  previous.get("reach(quadratic)"))
     steps += [s for s in (uni, best) if s is not None]
     timings["reach(quadratic)"] = uni.wall_s + (best.wall_s if best else 0.0)
     q_final = _better(ctx, "quadratic", uni, best)
@@ -88,7 +108,8 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
             continue
         outer = {n: iso_k[n].outer for n in names}
         t = time.perf_counter()
-        uni_k, best_k = engine.reach_step(ctx, kind, outer, target, search, f"reach({kind})")
+        uni_k, best_k = engine.reach_step(ctx, kind, outer, target, search, f"reach({kind})",
+                                          previous.get(f"reach({kind})"))
         timings[f"reach({kind})"] = time.perf_counter() - t
         steps += [s for s in (uni_k, best_k) if s is not None]
         k_final = _better(ctx, kind, uni_k, best_k)
