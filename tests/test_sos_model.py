@@ -46,3 +46,19 @@ def test_settings_are_checked():
         sos_options({"degre": 4, "iterations": "many"})
     assert [d.code for d in err.value.diagnostics] == ["E341", "E341"]
     assert "unknown `lyapunov sos` setting `degre`" in err.value.diagnostics[0].message
+
+
+def test_sdp_results_are_stored_and_reused_by_identity(tmp_path):
+    ir = two_equal_vdp({"degree": 2, "multiplier_degree": 2, "iterations": 0})
+    first = sos_candidates(ir, derive(ir), cache_dir=tmp_path)
+    stored = list(tmp_path.glob("sos-*.json"))
+    assert len(stored) == 1  # the two equal subsystems share one SDP and one file
+    again = sos_candidates(ir, derive(ir), cache_dir=tmp_path)
+    assert again["S1"].terms == first["S1"].terms and again["S1"].time_s == 0.0
+    assert again["S1"].claimed_level == first["S1"].claimed_level
+    assert [str(v) for v in again["S2"].variables] == ["S2.x1", "S2.x2"]
+    # other dynamics are another identity: not taken from the store
+    other = SystemIR("pair", (van_der_pol("S1", "1.3"),), (), (LyapunovIR("quadratic", ("S1",), {"Q": "identity"}),
+                     LyapunovIR("sos", ("S1",), {"degree": 2, "multiplier_degree": 2, "iterations": 0})), StrategyIR())
+    fresh = sos_candidates(other, derive(other), cache_dir=tmp_path)
+    assert fresh["S1"].time_s > 0.0 and len(list(tmp_path.glob("sos-*.json"))) == 2

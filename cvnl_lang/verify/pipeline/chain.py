@@ -27,6 +27,8 @@ REACH_REL_TOL = 1e-3
 GUIDE_ROOM = Fraction(1, 25)   # guided band proofs start this fraction of the band above the estimate
 GUIDE_BOXES = 200_000          # and give up early (then the sup query decides): a box budget, not a
                                # wall-clock limit, so the certificate does not depend on machine load
+REPORT_GAIN_TOL = 1e-4         # the reach gains g_ij are reported, not used (reach_direct decides):
+                               # certified upper bounds to this tolerance, not the local gains' 1e-5
 FAIL_FAST_BUDGET_DIVISOR = 8   # optional (fail-fast) attempts get an eighth of that budget
 
 
@@ -334,7 +336,7 @@ def add_gains(ctx, res: ChainResult) -> None:
                                                       [Constraint(cand.V, None, v[n])], relaxed, cand.functions,
                                                       ctx.coupling_origin(n, s),
                                                       {"target": n, "source": s, "levels": [v[n], v[s]]})))
-        answers = ctx.ledger.sup_many([q for _, _, q in planned], ctx.gain_tol)
+        answers = ctx.ledger.sup_many([q for _, _, q in planned], max(ctx.gain_tol, REPORT_GAIN_TOL))
         res.gains = [{} for _ in res.levels[:-1]]
         for (it, key, _q), g in zip(planned, answers):
             if g.answer == "BOUNDED":

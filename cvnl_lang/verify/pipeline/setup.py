@@ -36,7 +36,8 @@ def build_candidates(ir, der, weights_dir: Path | None = None, out_dir: Path | N
         # SOS candidates come from semidefinite programming: a numerical claim, re-verified soundly
         # by the same steps as every other candidate.
         from cvnl_lang.sos.model import polynomial_candidates
-        sos, results = polynomial_candidates(ir, der, progress=True)
+        sos, results = polynomial_candidates(ir, der, progress=True,
+                                             cache_dir=Path(out_dir) / "cache" if out_dir is not None else None)
         for n, cand in sos.items():
             cand.data["claimed_level"] = results[n].claimed_level
             cand.data["sdp_time_s"] = results[n].time_s
