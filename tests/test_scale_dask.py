@@ -98,3 +98,30 @@ def test_unreachable_scheduler_is_a_tool_diagnostic():
     with pytest.raises(ToolMissing) as e:
         DaskExecutor("tcp://127.0.0.1:9", connect_timeout_s=2)
     assert e.value.diagnostics[0].code == "E411"
+
+
+def test_training_runs_as_tasks_of_a_two_worker_cluster(tmp_path):
+    """`cvnlc train --scheduler`: the scripts run on the cluster's workers; the weights are the
+    ones a local run writes (same hash, loadable with weights_only=True)."""
+    import torch
+    from cvnl_lang.train.runner import train_all
+    from cvnl_lang.train.weights import read_meta
+    from train_helpers import toy2_neural
+    ir = toy2_neural()
+    local_log: list = []
+    local = train_all(ir, tmp_path / "local", jobs=2, overrides={"epochs": 1}, progress=False, log=local_log)
+    with local_cluster(n_workers=2) as executor:
+        log: list = []
+        paths = train_all(ir, tmp_path / "dask", overrides={"epochs": 1}, progress=False, log=log, executor=executor)
+        assert sorted(e["job"] for e in log if e["event"] == "done") == ["A", "B"]
+        # unchanged: skipped without sending anything
+        again: list = []
+        train_all(ir, tmp_path / "dask", overrides={"epochs": 1}, progress=False, log=again, executor=executor)
+        assert sorted(e["job"] for e in again if e["event"] == "skipped") == ["A", "B"]
+    for sub, p in paths.items():
+        assert read_meta(p)["hash"] == read_meta(local[sub])["hash"]
+        state = torch.load(p, weights_only=True)
+        here = torch.load(local[sub], weights_only=True)
+        assert set(state) == set(here)
+        # the scripts seed everything from the settings: the same numbers wherever they run
+        assert all(torch.equal(state[k], here[k]) for k in state)

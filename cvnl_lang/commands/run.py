@@ -16,6 +16,7 @@ def add_arguments(p):
     p.add_argument("--search", choices=["uniform", "per_subsystem", "both"])
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--scheduler", help="train and verify on a Dask cluster at this address (tcp://HOST:PORT)")
 
 
 def run(args) -> int:
@@ -26,11 +27,16 @@ def run(args) -> int:
     from cvnl_lang.commands.compile import write_outputs
     write_outputs(ir, out, args)
     weights = Path(args.weights) if args.weights else None
+    executor = None
+    if args.scheduler:
+        from cvnl_lang.verify.executors import DaskExecutor
+        executor = DaskExecutor(args.scheduler)
     wants_neural = any(ly.kind == "neural" for ly in ir.lyapunov) and "reach(neural)" in ir.strategy.steps
     if wants_neural and weights is None:
         from cvnl_lang.train.runner import train_all
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
-        train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True)
+        train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True,
+                  executor=executor)
     return verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
                         plots=not args.no_plots, ir=ir, jobs=args.jobs,
-                        fallback_jobs=machine_jobs())
+                        fallback_jobs=machine_jobs(), executor=executor)

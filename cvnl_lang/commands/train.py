@@ -19,6 +19,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--data", type=int, help="override the number of trajectory data points")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print {subsystem: weights path} as JSON")
+    parser.add_argument("--scheduler", help="run the training scripts as tasks of a Dask cluster at this address "
+                                            "(tcp://HOST:PORT; its workers must share this file system)")
 
 
 def load_ir(path: Path):
@@ -55,8 +57,16 @@ def run(args) -> int:
     out = Path(args.out) if args.out else (path if path.is_dir() else path.with_suffix(""))
     overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
     _note_ignored_settings(ir, args.preset, overrides)
-    paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
-                      preset=args.preset)
+    executor = None
+    if args.scheduler:
+        from cvnl_lang.verify.executors import DaskExecutor
+        executor = DaskExecutor(args.scheduler)
+    try:
+        paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
+                          preset=args.preset, executor=executor)
+    finally:
+        if executor is not None:
+            executor.close()
     if args.json:
         print(json.dumps({k: str(v) for k, v in sorted(paths.items())}, indent=2))
     else:

@@ -36,7 +36,7 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
     written = []
     final_kind_levels: dict = {}
     for st in outcome.steps:
-        if st.ok and st.levels and st.detail.get("chosen"):
+        if st.ok and st.levels and st.detail.get("kind_best"):
             kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
             final_kind_levels[kind] = st.levels
     for sub in ctx.ir.subsystems:
@@ -67,7 +67,7 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6, 4))
     for st in outcome.steps:
         ch = st.detail.get("chain") if st.detail else None
-        if ch is None or not st.ok or not st.detail.get("chosen"):
+        if ch is None or not st.ok or not st.detail.get("kind_best"):
             continue
         for n in ch.levels[0]:
             seq = np.array([float(lv[n]) for lv in ch.levels]) / float(ch.levels[0][n])

@@ -94,8 +94,7 @@ class _Progress:
 
 
 def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> tuple[int, str]:
-    cmd = [sys.executable, str(job.script), "--out", str(weights_dir), "--progress", "jsonl",
-           "--cache", str(weights_dir / ".cache")]
+    cmd = _job_command(job, weights_dir)
     env = dict(os.environ, **THREAD_ENV)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     stderr_chunks: list[str] = []
@@ -119,12 +118,36 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> t
     return rc, "".join(stderr_chunks)
 
 
+def _job_command(job: TrainingJob, weights_dir: Path) -> list[str]:
+    return [sys.executable, str(job.script), "--out", str(weights_dir), "--progress", "jsonl",
+            "--cache", str(weights_dir / ".cache")]
+
+
+def _run_on_cluster(todo, weights_dir: Path, progress: _Progress, log, executor) -> list[tuple[int, str]]:
+    """The stale jobs as tasks of a Dask cluster (``executor.run_commands``); progress is reported
+    when each finishes (its JSON lines come back with it)."""
+    results = executor.run_commands([(_job_command(job, weights_dir), THREAD_ENV) for job in todo])
+    out = []
+    for job, (rc, stdout, stderr) in zip(todo, results):
+        for line in stdout.splitlines():
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue
+            event["job"] = job.name
+            log.append(event)
+            progress.update(job, event)
+        out.append((rc, stderr))
+    return out
+
+
 def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, progress: bool = True,
-              preset: str | None = None, log: list | None = None) -> dict[str, Path]:
+              preset: str | None = None, log: list | None = None, executor=None) -> dict[str, Path]:
     """Emit the scripts, run those whose weights are stale, and return {subsystem: weights .pt}.
 
     Weights land in OUT/weights/<subsystem>.pt (+ .json). ``log`` (a list) receives every
     progress event, ``{"event": "skipped", "job": ...}`` included, for callers and tests.
+    ``executor`` (a DaskExecutor): the scripts run as tasks of its cluster instead of local processes.
     """
     out_dir = Path(out_dir)
     weights_dir = out_dir / "weights"
@@ -140,8 +163,11 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
             else:
                 todo.append(job)
         failures: list[Diagnostic] = []
-        with ThreadPoolExecutor(max_workers=max(1, int(jobs))) as pool:
-            results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events), todo)))
+        if executor is not None and todo:
+            results = list(zip(todo, _run_on_cluster(todo, weights_dir, bars, events, executor)))
+        else:
+            with ThreadPoolExecutor(max_workers=max(1, int(jobs))) as pool:
+                results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events), todo)))
         for job, (rc, err) in results:
             if rc != 0 or not job_is_current(job, weights_dir):
                 bars.update(job, {"event": "failed"})

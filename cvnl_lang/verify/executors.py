@@ -13,6 +13,7 @@ Public API::
     DaskExecutor(address_or_client, *, connect_timeout_s=10.0)
         .sup_many(obs, tol, options) -> list[SupResult]
         .prove_many(obs, options) -> list[ProofResult]
+        .run_commands([(cmd, env)]) -> [(rc, stdout, stderr)]   # training scripts (`cvnlc train --scheduler`)
         .close();  usable as a context manager
     local_cluster(n_workers=2) -> context manager yielding a DaskExecutor on a loopback LocalCluster
     check_round_trip(obligations) -> None   # raises if a (cloud)pickle round trip changes one
@@ -48,6 +49,15 @@ def _prove_task(ob, options):
     from cvnl_lang.verify.builtin import prove
     _one_thread()
     return prove(ob, options)
+
+
+def _command_task(cmd, env_updates):
+    """Run one training script on a worker: (exit code, stdout, stderr). The script and its output
+    directory must be on a file system the worker shares (true for a LocalCluster)."""
+    import os
+    import subprocess
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ, **env_updates))
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 def _import_distributed():
@@ -99,6 +109,19 @@ class DaskExecutor:
 
     def prove_many(self, obs, options=None) -> list:
         return self._run(_prove_task, obs, options)
+
+    def run_commands(self, commands) -> list:
+        """[(cmd, env_updates)] -> [(exit code, stdout, stderr)], one task per command (training
+        scripts: each is its own process with one torch thread, wherever the cluster runs it)."""
+        commands = list(commands)
+        if not commands:
+            return []
+        futures = [self.client.submit(_command_task, cmd, env, pure=False) for cmd, env in commands]
+        try:
+            return self.client.gather(futures)
+        finally:
+            for f in futures:
+                f.release()
 
     def workers(self) -> int:
         return len(self.client.scheduler_info().get("workers", {}))

@@ -94,6 +94,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         for n in names:
             region[n] = {"candidate": "quadratic", "level": step2_levels[n], "step": q_final.name}
 
+    best_learned = None  # (area, step record) of the learned kind the region uses
     for kind in kinds[1:]:
         if step2_levels is None:
             break
@@ -116,8 +117,17 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         if k_final is not None:
             k_final.detail["target_entries"] = rec.entries
             k_final.detail["target"] = target
-            for n in names:
-                region[n] = {"candidate": kind, "level": k_final.levels[n], "step": k_final.name}
+            # with several learned kinds (neural and SOS, as in Table I) the region is the larger one
+            from cvnl_lang.report.area import total_area
+            area = total_area(ctx, kind, k_final.levels)
+            if best_learned is None or area > best_learned[0]:
+                if best_learned is not None:
+                    best_learned[1].detail["chosen"] = False  # its step stays in the report, not the region
+                best_learned = (area, k_final)
+                for n in names:
+                    region[n] = {"candidate": kind, "level": k_final.levels[n], "step": k_final.name}
+            else:
+                k_final.detail["chosen"] = False
     result = "certified" if all(region[n]["level"] is not None for n in names) else "unknown"
     return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
 
@@ -129,7 +139,8 @@ def _better(ctx, kind, uni, best):
     if not options:
         return None
     chosen = max(options, key=lambda s: total_area(ctx, kind, s.levels))
-    chosen.detail["chosen"] = True
+    chosen.detail["chosen"] = True      # the region uses it (a run with two learned kinds unsets one)
+    chosen.detail["kind_best"] = True   # the best certified levels of this kind (plots draw them)
     from cvnl_lang.verify.pipeline.chain import add_gains
     t = time.perf_counter()
     add_gains(ctx, chosen.detail["chain"])
