@@ -73,3 +73,28 @@ def test_area_of_a_neural_sublevel_set_uses_values_only():
     cand = neural_candidate(der, "A", layers)
     area = sublevel_area(cand, ir.subsystem("A"), np.tanh(0.5), shape=(401, 401))
     assert abs(area - (0.5 + 2) * 4) < 0.1   # {x <= 0.5} within [-2, 2]^2
+
+
+def test_estimator_grid_cache_stays_within_its_byte_budget(monkeypatch):
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.semantics import load_model
+    from cvnl_lang.verify.pipeline import estimate
+    from cvnl_lang.verify.pipeline.engine import Context
+    from cvnl_lang.verify.pipeline.ledger import Ledger
+    from cvnl_lang.verify.pipeline.numeric import NumericVerifier
+    from cvnl_lang.verify.pipeline.setup import build_candidates
+    ir = load_model("examples/toy/toy2.net")
+    der = derive(ir)
+    ctx = Context(ir, der, build_candidates(ir, der), Ledger(NumericVerifier(1000)), eps=Fraction(1, 10 ** 4),
+                  margin=Fraction(1, 10 ** 4))
+    est = estimate.ChainEstimator(ctx, "quadratic", side=41)
+    name = ir.subsystems[0].name
+    full = est.models[name].full
+    one = estimate._nbytes(est._eval(name, full))
+    monkeypatch.setattr(estimate, "CACHE_BYTES", 5 * one)
+    for k in range(40):  # 40 distinct grids through a cache that holds five
+        est._eval(name, full * (1 - k / 100))
+        assert est._bytes <= 5 * one
+    assert 1 <= len(est._cache) <= 5
+    # the most recent grid is still there; a reused one moves to the back
+    assert est._eval(name, full * (1 - 39 / 100)) is est._cache[next(reversed(est._cache))]

@@ -8,6 +8,7 @@ only that run is certified (a failed certified run makes the search step back).
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from fractions import Fraction
 
 import numpy as np
@@ -17,6 +18,14 @@ from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.verify.pipeline.numeric import _Compiled
 
 GRID_SIDE = 161
+# grids kept for reuse, least recently used dropped first: memory stays bounded however many
+# subsystems the network has (a 161 x 161 grid of a neural subsystem with its couplings: ~2 MB)
+CACHE_BYTES = 384 * 2 ** 20
+
+
+def _nbytes(item) -> int:
+    X, vals = item
+    return X.nbytes + sum(np.asarray(v).nbytes for v in vals)
 CONTRACTION_MARGIN = 2e-3
 
 
@@ -86,15 +95,20 @@ class ChainEstimator:
         # estimates undershoot the certified sups the real run will produce.
         self.ctx, self.kind, self.slack = ctx, kind, slack
         self.models = {s.name: _SubsystemModel(ctx, kind, s.name, side) for s in ctx.ir.subsystems}
-        self._cache: dict = {}
+        self._cache: OrderedDict = OrderedDict()
+        self._bytes = 0
 
     def _eval(self, n, bbox):
         key = (n, bbox.tobytes())
         hit = self._cache.get(key)
-        if hit is None:
-            if len(self._cache) > 400:
-                self._cache.clear()
-            hit = self._cache[key] = self.models[n].evaluate(bbox)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            return hit
+        hit = self._cache[key] = self.models[n].evaluate(bbox)
+        self._bytes += _nbytes(hit)
+        while self._bytes > CACHE_BYTES and len(self._cache) > 1:  # least recently used first
+            _k, old = self._cache.popitem(last=False)
+            self._bytes -= _nbytes(old)
         return hit
 
     def level_set(self, n: str, level: float, bbox: np.ndarray):
