@@ -93,6 +93,17 @@ class _Progress:
                 self.bars.advance(self.total)
 
 
+def _report_line(job: TrainingJob, line: str, progress: _Progress, log) -> None:
+    """One line of a script's --progress jsonl output: logged and shown (other lines are ignored)."""
+    try:
+        event = json.loads(line)
+    except ValueError:
+        return
+    event["job"] = job.name
+    log.append(event)
+    progress.update(job, event)
+
+
 def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> tuple[int, str]:
     cmd = _job_command(job, weights_dir)
     env = dict(os.environ, **THREAD_ENV)
@@ -102,13 +113,7 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> t
     reader.start()
     try:
         for line in proc.stdout:
-            try:
-                event = json.loads(line)
-            except ValueError:
-                continue
-            event["job"] = job.name
-            log.append(event)
-            progress.update(job, event)
+            _report_line(job, line, progress, log)
         rc = proc.wait()
     except BaseException:
         proc.terminate()  # Ctrl-C: the checkpoint of the last finished epoch stays for a resume
@@ -130,13 +135,7 @@ def _run_on_cluster(todo, weights_dir: Path, progress: _Progress, log, executor)
     out = []
     for job, (rc, stdout, stderr) in zip(todo, results):
         for line in stdout.splitlines():
-            try:
-                event = json.loads(line)
-            except ValueError:
-                continue
-            event["job"] = job.name
-            log.append(event)
-            progress.update(job, event)
+            _report_line(job, line, progress, log)
         out.append((rc, stderr))
     return out
 
