@@ -98,3 +98,31 @@ def test_estimator_grid_cache_stays_within_its_byte_budget(monkeypatch):
     assert 1 <= len(est._cache) <= 5
     # the most recent grid is still there; a reused one moves to the back
     assert est._eval(name, full * (1 - 39 / 100)) is est._cache[next(reversed(est._cache))]
+
+
+def test_area_grids_are_cached_by_content_within_a_byte_budget(monkeypatch):
+    """Equal candidates share a grid, different weights never do (a cache keyed by object identity
+    gave a freed candidate's grid to the next one with the same id), and the cache is bounded."""
+    import sys
+    sys.path.insert(0, "tests")
+    from ir_fixtures import toy2
+    from cvnl_lang.compiler.passes.candidates import neural_candidate
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.report import area
+    ir = toy2()
+    der = derive(ir)
+    sub = ir.subsystem("A")
+
+    def net(shift):
+        return neural_candidate(der, "A", [(np.array([[1.0, 0.0]]), np.array([shift])),
+                                           (np.array([[1.0]]), np.array([0.0]))])
+    a, a_again, b = net(0.0), net(0.0), net(1.0)
+    assert area._content_key(a, sub, (101, 101)) == area._content_key(a_again, sub, (101, 101))
+    assert area._content_key(a, sub, (101, 101)) != area._content_key(b, sub, (101, 101))
+    level = float(np.tanh(0.5))
+    assert abs(area.sublevel_area(a, sub, level, (401, 401)) - 10.0) < 0.1   # {x <= 0.5}
+    assert abs(area.sublevel_area(b, sub, level, (401, 401)) - 6.0) < 0.1    # {x <= -0.5}
+    monkeypatch.setattr(area, "CACHE_BYTES", 3 * 101 * 101 * 8)
+    for k in range(10):
+        area.sublevel_area(net(k / 10), sub, level, (101, 101))
+        assert area._cached_bytes <= area.CACHE_BYTES or len(area._cache) == 1
