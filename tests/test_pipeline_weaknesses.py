@@ -34,20 +34,20 @@ def test_reach_iteration_is_jacobi_not_gauss_seidel(toy, monkeypatch):
     """Every source set used in iteration m is the previous iterate's, never a level updated in place."""
     ctx, iso, local = toy
     calls = []
-    real = chain_mod.source_box
+    real = chain_mod.source_boxes
 
-    def spy(ctx_, kind, name, level):
-        calls.append((name, level))
-        return real(ctx_, kind, name, level)
+    def spy(ctx_, kind, levels):
+        calls.append(dict(levels))
+        return real(ctx_, kind, levels)
 
-    monkeypatch.setattr(chain_mod, "source_box", spy)
+    monkeypatch.setattr(chain_mod, "source_boxes", spy)
     start = {n: lv.outer for n, lv in iso["quadratic"].items()}
     res = chain_mod.chain(ctx, "quadratic", start, local.levels)
     assert res.ok and len(res.levels) >= 2
     names = list(start)
     for m in range(len(res.levels) - 1):
-        used = calls[m * len(names):(m + 1) * len(names)]
-        assert sorted(used) == sorted((n, res.levels[m][n]) for n in names)
+        used = calls[m]
+        assert sorted(used.items()) == sorted((n, res.levels[m][n]) for n in names)
 
 
 def test_no_silent_nonnegativity_hypothesis_on_V(toy):

@@ -73,6 +73,7 @@ def step_json(step) -> dict:
     if "target" in det:
         d["target"] = {k: _f(v) for k, v in det["target"].items()}
     d["chosen"] = bool(det.get("chosen"))
+    d["kind_best"] = bool(det.get("kind_best"))
     for key in ("reason", "note"):
         if key in det:
             d[key] = det[key]

@@ -193,21 +193,14 @@ def _source_box_queries(ctx, kind: str, name: str, level: Fraction) -> list:
 
 
 def source_boxes(ctx, kind: str, levels: dict[str, Fraction]) -> dict[str, dict]:
-    """source_box for every subsystem, the queries of all of them decided as one batch."""
+    """Certified boxes enclosing {x in box_j : V_j(x) <= level_j} for every subsystem: exact for
+    quadratics, else from sups of ±x_k (the queries of all subsystems decided as one batch)."""
     if kind == "quadratic":
-        return {n: source_box(ctx, kind, n, lv) for n, lv in levels.items()}
+        return {n: ellipsoid_box(ctx.der.subsystems[n].P, ctx.der.subsystems[n].symbols, lv,
+                                 box_of(ctx.ir, n, ctx.der.subsystems[n].symbols)) for n, lv in levels.items()}
     plans = {n: _source_box_queries(ctx, kind, n, lv) for n, lv in levels.items()}
     answers = iter(ctx.ledger.sup_many([q for plan in plans.values() for _s, _sign, q in plan], ctx.box_tol))
     return {n: _box_from(ctx, n, [(s, sign, next(answers)) for s, sign, _q in plan]) for n, plan in plans.items()}
-
-
-def source_box(ctx, kind: str, name: str, level: Fraction) -> dict:
-    """A certified box enclosing {x in box_j : V_j(x) <= level}."""
-    d = ctx.der.subsystems[name]
-    if kind == "quadratic":
-        return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, name, d.symbols))
-    return _box_from(ctx, name, [(s, sign, ctx.ledger.sup(q, ctx.box_tol))
-                                 for s, sign, q in _source_box_queries(ctx, kind, name, level)])
 
 
 def _box_from(ctx, name: str, answers) -> dict:

@@ -104,6 +104,13 @@ def reused_levels(previous: dict | None, cap: dict[str, Fraction]) -> dict[str, 
     return {n: min(Fraction(previous[n]), cap[n]) for n in cap}
 
 
+def _local_record(r, scale, wall_s: float, **extra) -> StepRecord:
+    """The Step-1 record of a certified network_local result."""
+    return StepRecord("local", True, r.p, scale, wall_s,
+                      {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
+                       "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries, **extra})
+
+
 def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -> StepRecord:
     """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c.
     The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure).
@@ -114,10 +121,7 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -
     if again is not None:
         r = chain_mod.network_local(ctx, again, p_hint=(previous or {}).get("p"))
         if r.ok:
-            return StepRecord("local", True, r.p, None, time.perf_counter() - t0,
-                              {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                               "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries,
-                               "reused": True})
+            return _local_record(r, None, time.perf_counter() - t0, reused=True)
     est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000)))
 
     def est_ok(s):
@@ -131,10 +135,7 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -
         r = chain_mod.network_local(ctx, _scaled(base, s))
         tried.append(s)
         if r.ok:
-            return StepRecord("local", True, r.p, s, time.perf_counter() - t0,
-                              {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                               "r_pair": {f"{t}.{s_}": v for (t, s_), v in r.r_pair.items()}, "entries": r.entries,
-                               "tried": tried})
+            return _local_record(r, s, time.perf_counter() - t0, tried=tried)
         s = s - SCALE_STEP if s > 2 * SCALE_STEP else s / 2
     return StepRecord("local", False, None, None, time.perf_counter() - t0,
                       {"reason": "no scale gave Λp < 0", "tried": tried})
@@ -219,12 +220,15 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
     factors = {n: max(f0, floor) for n in names}
     steps = {n: RAISE_FIRST for n in names}
     evaluations = 0
+    def raised(n):
+        return min(Fraction(1), factors[n] + steps[n])
+
+    def gain(n):
+        return est.area(n, raised(n) * iso_outer[n]) - est.area(n, factors[n] * iso_outer[n])
+
     while any(steps[n] >= RAISE_LAST for n in names) and evaluations < MAX_EVALUATIONS:
-        def gain(n):
-            hi = min(Fraction(1), factors[n] + steps[n])
-            return est.area(n, hi * iso_outer[n]) - est.area(n, factors[n] * iso_outer[n])
         for n in sorted((n for n in names if steps[n] >= RAISE_LAST), key=gain, reverse=True):
-            hi = min(Fraction(1), factors[n] + steps[n])
+            hi = raised(n)
             if hi <= factors[n]:
                 steps[n] = Fraction(0)
                 continue

@@ -34,7 +34,7 @@ def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
 
 def previous_levels(certificate: dict | None) -> dict:
     """From an earlier certificate of the same network: {"local": {"c", "p"}, "reach(kind)":
-    {"levels": start levels of the chosen step, "fail_fast": its chain's mode}}; {} when there is
+    {"levels": start levels of that kind's best step, "fail_fast": its chain's mode}}; {} when there is
     none. Levels are exact rational strings."""
     if not certificate or certificate.get("result") != "certified":
         return {}
@@ -43,7 +43,7 @@ def previous_levels(certificate: dict | None) -> dict:
         name = step.get("name", "")
         if name == "local" and step.get("ok") and step.get("c") and step.get("p"):
             out["local"] = {"c": step["c"], "p": step["p"]}
-        elif name.startswith("reach(") and step.get("ok") and step.get("chosen") is True and step.get("levels"):
+        elif name.startswith("reach(") and step.get("ok") and step.get("kind_best") is True and step.get("levels"):
             out[name.split("/")[0]] = {"levels": step["levels"], "fail_fast": step.get("chain_mode") == "fail_fast"}
     return out
 
