@@ -126,3 +126,40 @@ def test_area_grids_are_cached_by_content_within_a_byte_budget(monkeypatch):
     for k in range(10):
         area.sublevel_area(net(k / 10), sub, level, (101, 101))
         assert area._cached_bytes <= area.CACHE_BYTES or len(area._cache) == 1
+
+
+def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
+    """Area grids run networks in float32 and re-evaluate, in float64, the points within the band
+    of a level; the counts must equal counting a float64 evaluation, at levels placed exactly on
+    grid values (the hardest case for a float32 comparison) and between them."""
+    import sys
+    sys.path.insert(0, "tests")
+    from ir_fixtures import toy2
+    from cvnl_lang.compiler.obligation import Obligation
+    from cvnl_lang.compiler.passes.candidates import neural_candidate
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.report import area
+    from cvnl_lang.verify.pipeline.numeric import _Compiled
+    ir = toy2()
+    der = derive(ir)
+    sub = ir.subsystem("A")
+    rng = np.random.default_rng(3)
+    layers = [(rng.normal(size=(16, 2)) * 2, rng.normal(size=16)), (rng.normal(size=(16, 16)), rng.normal(size=16)),
+              (rng.normal(size=(1, 16)), rng.normal(size=1))]
+    cand = neural_candidate(der, "A", layers)
+    grid = area._grid_values(cand, sub, (301, 301))
+    assert grid.V.dtype == np.float32 and grid.band > 0
+    mesh = np.meshgrid(*grid.axes, indexing="ij")
+    X = np.stack([m.ravel() for m in mesh], axis=1)
+    V64 = _Compiled(Obligation("a", "box", tuple(cand.symbols), {}, (), cand.V, None,
+                               functions=cand.functions)).evaluate(X)[0]
+    # levels a hair off grid values: float64 itself is not reproducible to the last bit across
+    # batch sizes (matmul blocking), so a level exactly on a value could go either way
+    on_values = V64[rng.integers(0, V64.size, 20)]
+    quantiles = np.quantile(V64, [0.01, 0.2, 0.5, 0.77, 0.99])
+    levels = list(quantiles + 1e-9 * np.abs(quantiles)) + list(on_values + 1e-9 * np.abs(on_values))
+    levels += list(on_values - 1e-9 * np.abs(on_values))
+    near = [np.count_nonzero(np.abs(grid.V - np.float32(lv)) <= grid.band) for lv in levels]
+    assert sum(near) >= 40   # the re-evaluated band is exercised
+    for level in levels:
+        assert grid.count_below(float(level)) == int(np.count_nonzero(V64 <= level))

@@ -144,3 +144,24 @@ def test_unsupported_expression_is_reported():
         prove(obligation(sp.gamma(x), (x, y), B11, F(1)))
     with pytest.raises(UnsupportedExpression):
         prove(obligation(x + sp.Symbol("S9.z", real=True), (x, y), B11, F(1)))
+
+
+def test_witness_screen_agrees_with_rigorous_point_enclosures():
+    """The plain-float screen that picks witness candidates in sup must compute the same function
+    as the outward-rounded point enclosures (a wrong op would only cost witness quality, so check
+    it directly): every op the program compiles, a neural value and its gradient."""
+    import torch
+
+    from cvnl_lang.verify.builtin.evaluator import Evaluator
+    rng = np.random.default_rng(11)
+    nf = random_mlp("V_S1", (x, y), (5, 4), rng)
+    g = nf.gradient()
+    goal = (sp.sin(x) * sp.cos(y) + sp.exp(x / 3) - sp.log(2 + y) + sp.sqrt(2 + x) + sp.tanh(x * y)
+            + sp.Abs(x - y) + sp.tan(x / 4) + 1 / (3 + x) + x ** 3 * y ** 2 - nf.applied() + g[0] * y + g[1])
+    ob = obligation(goal, (x, y), B11, None, (Constraint(x ** 2 + y, lo=F(-1, 2), hi=F(3, 2)),), {"V_S1": nf})
+    ev = Evaluator(ob)
+    pts = torch.tensor(rng.uniform(-1, 1, size=(500, 2)))
+    approx, seems = ev.screen(pts)
+    (lo, hi), feas = ev.point_values(pts)
+    assert torch.all((approx >= lo - 1e-12) & (approx <= hi + 1e-12))
+    assert torch.all(seems | ~feas) and seems.sum() > 100   # rigorously feasible points pass the screen

@@ -8,6 +8,7 @@ import hashlib
 from collections import OrderedDict
 
 import numpy as np
+import torch
 
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.verify.pipeline.numeric import _Compiled
@@ -36,7 +37,47 @@ def _content_key(cand, sub, shape) -> str:
     return h.hexdigest()
 
 
-def _grid_values(cand, sub, shape) -> tuple[np.ndarray, float, list[np.ndarray]]:
+# Networks are evaluated on the grid in float32 (half the time of float64); a grid point whose
+# float32 value lies within BAND of a level is re-evaluated in float64 before it is counted, so
+# the counts are those of a float64 evaluation. BAND is SAFETY x the largest float32/float64
+# difference seen on a sample of the grid (plus a relative floor).
+SAFETY = 16.0
+SAMPLE = 4096
+
+
+class _Grid:
+    def __init__(self, V, vol, axes, comp=None, band=0.0):
+        self.V, self.vol, self.axes, self.comp, self.band = V, vol, axes, comp, band
+
+    def __iter__(self):  # (V, vol, axes), as the plots unpack it
+        return iter((self.V, self.vol, self.axes))
+
+    @property
+    def nbytes(self) -> int:
+        return self.V.nbytes
+
+    def points(self, flat: np.ndarray) -> np.ndarray:
+        idx = np.unravel_index(flat, tuple(len(a) for a in self.axes))
+        return np.stack([a[i] for a, i in zip(self.axes, idx)], axis=1)
+
+    def count_below(self, level: float) -> int:
+        """Grid points with V <= level, as a float64 evaluation counts them."""
+        if self.comp is None:
+            return int(np.count_nonzero(self.V <= level))
+        # float32 arithmetic is enough here: the level's own float32 rounding and that of the
+        # difference are far below the band's relative floor
+        V, L = self.V, np.float32(level)
+        near = np.abs(V - L) <= np.float32(self.band)
+        far = int(np.count_nonzero((V <= L) & ~near))
+        flat = np.flatnonzero(near)
+        if flat.size == 0:
+            return far
+        exact = np.concatenate([self.comp.evaluate(self.points(flat[i:i + 200_000]))[0]
+                                for i in range(0, flat.size, 200_000)])
+        return far + int(np.count_nonzero(exact <= level))
+
+
+def _grid_values(cand, sub, shape) -> _Grid:
     global _cached_bytes
     key = _content_key(cand, sub, shape)
     hit = _cache.get(key)
@@ -50,12 +91,21 @@ def _grid_values(cand, sub, shape) -> tuple[np.ndarray, float, list[np.ndarray]]
     X = np.stack([m.ravel() for m in mesh], axis=1)
     ob = Obligation("area", "box", tuple(cand.symbols), {}, (), cand.V, None, functions=cand.functions)
     comp = _Compiled(ob)
-    V = np.concatenate([comp.evaluate(X[i:i + 500_000])[0] for i in range(0, X.shape[0], 500_000)])
     vol = float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
-    hit = _cache[key] = (V, vol, axes)
-    _cached_bytes += V.nbytes
+    if cand.functions:
+        V = np.concatenate([comp.evaluate(X[i:i + 500_000], mlp_dtype=torch.float32)[0].astype(np.float32)
+                            for i in range(0, X.shape[0], 500_000)])
+        sample = np.linspace(0, X.shape[0] - 1, min(SAMPLE, X.shape[0])).astype(np.int64)
+        exact = comp.evaluate(X[sample])[0]
+        err = float(np.max(np.abs(exact - V[sample].astype(np.float64))))
+        band = SAFETY * err + 1e-6 * (1.0 + float(np.max(np.abs(exact))))
+        hit = _Grid(V, vol, axes, comp, band)
+    else:
+        hit = _Grid(comp.evaluate(X)[0], vol, axes)
+    _cache[key] = hit
+    _cached_bytes += hit.nbytes
     while _cached_bytes > CACHE_BYTES and len(_cache) > 1:
-        _k, (old, _v, _a) = _cache.popitem(last=False)
+        _k, old = _cache.popitem(last=False)
         _cached_bytes -= old.nbytes
     return hit
 
@@ -63,8 +113,8 @@ def _grid_values(cand, sub, shape) -> tuple[np.ndarray, float, list[np.ndarray]]
 def sublevel_area(cand, sub, level, shape=DEFAULT_GRID) -> float:
     if level is None:
         return 0.0
-    V, vol, _axes = _grid_values(cand, sub, shape)
-    return vol * float(np.count_nonzero(V <= float(level))) / V.shape[0]
+    grid = _grid_values(cand, sub, shape)
+    return grid.vol * float(grid.count_below(float(level))) / grid.V.shape[0]
 
 
 def area_table(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> dict[str, float]:

@@ -10,6 +10,7 @@ import torch
 from cvnl_lang.compiler.obligation import Obligation
 
 from . import affine, interval
+from .points import point_estimates
 from .program import compile_program, fraction_enclosure
 from .rounding import F64
 
@@ -119,6 +120,15 @@ class Evaluator:
             feas &= (clo >= self.c_lo_up[k]) & (chi <= self.c_hi_dn[k])
         feas &= ((pts >= self.root_lo) & (pts <= self.root_hi)).all(1)
         return goal, feas
+
+    def screen(self, pts: torch.Tensor):
+        """Plain float64 goal values at points and whether each seems to lie in the region: an
+        approximation for choosing which points to evaluate rigorously (never a bound)."""
+        outs = point_estimates(self.prog, self.weights, pts)
+        feas = ((pts >= self.root_lo) & (pts <= self.root_hi)).all(1)
+        for k, v in enumerate(outs[1:]):
+            feas &= (v >= self.c_lo_up[k]) & (v <= self.c_hi_dn[k])
+        return torch.nan_to_num(outs[0], nan=-math.inf), feas
 
     def point_in_box_exactly(self, pt: list[float]) -> bool:
         return all(Fraction(self.ob.box[v][0]) <= Fraction(x) <= Fraction(self.ob.box[v][1])

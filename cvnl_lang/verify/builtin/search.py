@@ -15,6 +15,10 @@ from .evaluator import Evaluator
 from .rounding import F64
 
 
+# candidate witnesses per sup batch evaluated rigorously, after a plain-float screen of all of them
+WITNESS_PICKS = 64
+
+
 @dataclass
 class VerifierOptions:
     max_boxes: int = 2_000_000      # boxes evaluated in total
@@ -234,6 +238,10 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
                                            skip_interval=small and batches % 4 != 0)
         # candidate witnesses: box centres and the vertex the goal's linearisation points to
         centres = torch.cat([(lo + hi) * 0.5, torch.where(slope > 0, hi, torch.where(slope < 0, lo, (lo + hi) * 0.5))])
+        # screened in plain floats; only the most promising few are evaluated rigorously
+        approx, seems = ev.screen(centres)
+        pick = torch.topk(torch.where(seems, approx, -math.inf), min(WITNESS_PICKS, centres.shape[0])).indices
+        centres = centres[pick]
         gv, feas = ev.point_values(centres)
         cand = torch.where(feas, gv[0], -math.inf)
         if cand.numel() and float(cand.max()) > lower:

@@ -31,24 +31,29 @@ class NumericSup:
     meta: dict = field(default_factory=dict)
 
 
-def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh", need_grad: bool = True):
+def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh", need_grad: bool = True,
+                   dtype=torch.float64):
     """V(X) and ∇V(X) (None unless need_grad) for a tanh MLP with a linear 1-output final layer;
-    the gradient by one reverse pass (the output is a scalar). Evaluated with torch in float64:
-    its vectorised tanh is ~3x numpy's here, and these grids are most of a search's time."""
+    the gradient by one reverse pass (the output is a scalar). Evaluated with torch (float64
+    unless asked): its vectorised tanh is ~3x numpy's here, and these grids are most of a search's time."""
     if activation != "tanh":
         raise ValueError(f"unsupported activation {activation!r}")
+
+    def t(a):
+        return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(dtype)
+
     with torch.no_grad():
-        h, acts = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float64)), []
+        h, acts = t(np.ascontiguousarray(X, dtype=np.float64)), []
         for W, b in layers[:-1]:
-            h = torch.tanh(torch.addmm(torch.from_numpy(b), h, torch.from_numpy(W).T))
+            h = torch.tanh(torch.addmm(t(b), h, t(W).T))
             acts.append(h)
-        Wf, bf = (torch.from_numpy(a) for a in layers[-1])
+        Wf, bf = t(layers[-1][0]), t(layers[-1][1])
         v = (h @ Wf.T + bf)[:, 0].numpy()
         if not need_grad:
             return v, None
         g = Wf[0].expand(X.shape[0], Wf.shape[1])
         for (W, _b), a in zip(reversed(layers[:-1]), reversed(acts)):
-            g = (g * (1.0 - a * a)) @ torch.from_numpy(W)
+            g = (g * (1.0 - a * a)) @ t(W)
         return v, g.numpy()
 
 
@@ -79,7 +84,9 @@ class _Compiled:
         self.args = list(ob.variables) + [s for _, _, s in self.neural_syms]
         self.funcs = [sp.lambdify(self.args, e, modules="numpy") for e in plain]
 
-    def evaluate(self, X: np.ndarray) -> list[np.ndarray]:
+    def evaluate(self, X: np.ndarray, mlp_dtype=torch.float64) -> list[np.ndarray]:
+        """Every expression at the points X; networks in ``mlp_dtype`` (float32 for measurements
+        that re-check the points it could misplace, see report/area.py)."""
         cols = [X[:, k] for k in range(X.shape[1])]
         cache = {}
         var_index = {v: k for k, v in enumerate(self.ob.variables)}
@@ -87,7 +94,8 @@ class _Compiled:
             if name not in cache:
                 fn = self.ob.functions[name]
                 Xi = X[:, [var_index[x] for x in fn.inputs]]
-                cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation, need_grad=name in self.needs_grad)
+                cache[name] = mlp_value_grad(fn.layers, Xi, fn.activation, need_grad=name in self.needs_grad,
+                                             dtype=mlp_dtype)
             v, g = cache[name]
             # gradient columns the expressions do not use are not computed: pass a placeholder
             cols.append(v if k is None else (g[:, k] if g is not None else np.zeros(X.shape[0])))
