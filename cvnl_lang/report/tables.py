@@ -49,6 +49,7 @@ def build_report(ctx, outcome) -> dict:
             "timings": outcome.timings, "wall_s": outcome.wall_s, "notes": outcome.notes,
             "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits,
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
+            "twinned": getattr(outcome.ledger, "twinned", 0),
             "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
 
 
@@ -57,7 +58,8 @@ def render_markdown(rep: dict) -> str:
     out = [f"# cvnl verification report: {rep['network']}", "", f"**Result: {rep['result']}**", ""]
     out.append(f"Total certified area (interconnected, final): **{rep['final_total_area']:.2f}**; "
                f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits, "
-               f"{rep['from_cache']} from the answer cache, {rep['decided']} decided in this run).")
+               f"{rep['from_cache']} from the answer cache, {rep.get('twinned', 0)} renamed from an identical "
+               f"subsystem's, {rep['decided']} decided in this run).")
     out.append("")
     out.append("| step | ok | scale | total area | wall (s) | " + " | ".join(names) + " |")
     out.append("|---|---|---|---|---|" + "---|" * len(names))

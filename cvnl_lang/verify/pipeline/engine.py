@@ -20,6 +20,7 @@ from cvnl_lang.verify.pipeline.numeric import NumericVerifier
 from cvnl_lang.verify.pipeline.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
 from cvnl_lang.verify.pipeline.queries import box_of, query
 from cvnl_lang.compiler.obligation import Constraint
+import sympy as sp
 
 SCALE_STEP = Fraction(1, 128)
 # estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
@@ -92,8 +93,29 @@ def step0(ctx, kinds: list[str]) -> dict[str, dict[str, IsolatedLevels]]:
         quad = quadratic_isolated(ctx, name)
         return {"quadratic": quad, **{k: learned_isolated(ctx, name, k, quad) for k in kinds if k != "quadratic"}}
 
-    per = dict(zip(names, ctx.ledger.map_threads(one, names)))
+    order = _twins_last(ctx, names, kinds)
+    per = dict(zip(order, ctx.ledger.map_threads(one, order)))
     return {k: {n: per[n][k] for n in names} for k in ["quadratic"] + [k for k in kinds if k != "quadratic"]}
+
+
+def _twins_last(ctx, names: list[str], kinds: list[str]) -> list[str]:
+    """``names`` with every subsystem identical to an earlier one (same dynamics, box and
+    candidates up to names) moved to the end: its queries are then renamed answers of its twin's
+    (ledger twins), instead of waiting, side by side, for the twin's to finish."""
+    from cvnl_lang.compiler.obligation import Constraint, Obligation
+    from cvnl_lang.verify.pipeline.twins import canonical_key
+    first, later, seen = [], [], set()
+    for n in names:
+        d = ctx.der.subsystems[n]
+        cands = [ctx.candidates[k][n] for k in kinds if n in ctx.candidates.get(k, {})]
+        exprs = list(d.f) + [c.V for c in cands]
+        functions = {name: fn for c in cands for name, fn in c.functions.items()}
+        sig = canonical_key(Obligation(f"subsystem.{n}", "box", tuple(d.symbols), box_of(ctx.ir, n, d.symbols),
+                                       tuple(Constraint(e) for e in exprs), sp.Integer(0), None,
+                                       functions=functions))
+        (later if sig is not None and sig in seen else first).append(n)
+        seen.add(sig)
+    return first + later
 
 
 def reused_levels(previous: dict | None, cap: dict[str, Fraction]) -> dict[str, Fraction] | None:
@@ -122,7 +144,7 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -
         r = chain_mod.network_local(ctx, again, p_hint=(previous or {}).get("p"))
         if r.ok:
             return _local_record(r, None, time.perf_counter() - t0, reused=True)
-    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000)))
+    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000), twins=False))
 
     def est_ok(s):
         key = Fraction(s).limit_denominator(1 << 20)

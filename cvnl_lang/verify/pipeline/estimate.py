@@ -67,8 +67,19 @@ class _SubsystemModel:
         if not mask.any():
             return np.zeros_like(bbox)
         pad = (bbox[:, 1] - bbox[:, 0]) / max(1, self.side - 1)
-        lo = np.maximum(X[mask].min(axis=0) - pad, self.full[:, 0])
-        hi = np.minimum(X[mask].max(axis=0) + pad, self.full[:, 1])
+        # X is the 'ij' mesh of bbox's axes, so along axis k the extreme masked coordinates are
+        # found from the mask's projection on that axis (no copy of the masked points)
+        n = X.shape[1]
+        shape = tuple(self.side if hi > lo else 1 for lo, hi in bbox)
+        grid, marked = X.reshape(shape + (n,)), mask.reshape(shape)
+        first, last = np.empty(n), np.empty(n)
+        for k in range(n):
+            line = marked.any(axis=tuple(j for j in range(n) if j != k)) if n > 1 else marked
+            idx = np.flatnonzero(line)
+            coord = grid[(0,) * k + (slice(None),) + (0,) * (n - k - 1) + (k,)]
+            first[k], last[k] = coord[idx[0]], coord[idx[-1]]
+        lo = np.maximum(first - pad, self.full[:, 0])
+        hi = np.minimum(last + pad, self.full[:, 1])
         return np.stack([lo, hi], axis=1)
 
 

@@ -93,7 +93,7 @@ def _jsonable(x):
 class Ledger:
     """Decides queries/obligations through a verifier and remembers every answer."""
 
-    def __init__(self, verifier, tol: float = 1e-4, cache_dir=None, on_event=None):
+    def __init__(self, verifier, tol: float = 1e-4, cache_dir=None, on_event=None, twins: bool = True):
         # cache_dir: a content-addressed store of answers (one JSON file per obligation digest), so a
         # killed run resumes and an edited model recomputes only the obligations whose content changed.
         self.cache_dir = Path(cache_dir) if cache_dir is not None else None
@@ -107,6 +107,13 @@ class Ledger:
         self.decided: list[Entry] = []  # answers the verifier computed in this run (not memo or cache)
         # per thread: the open recorders, and (inside map_threads) the entries decided so far
         self._local = threading.local()
+        # twins (see twins.py): canonical digest -> (decided entry, its key); in-flight digests
+        self.twinned = 0
+        self.twins_enabled = twins  # off for estimating ledgers (nothing to share, only a cost)
+        self._twins: dict[str, tuple[Entry, str]] = {}
+        self._inflight: dict[str, threading.Event] = {}
+        self._canon_of: dict[str, str | None] = {}
+        self._twin_lock = threading.Lock()
 
     @property
     def _recorders(self) -> list[list[Entry]]:
@@ -200,13 +207,82 @@ class Ledger:
         return ob.origin.to_json() if ob.origin is not None else None
 
     def _known(self, ob: Obligation) -> tuple[str, Entry | None]:
-        """(digest, the answer already decided in this run or stored in the cache, or None)."""
+        """(digest, the answer already decided in this run, stored in the cache or decided for a
+        twin, or None)."""
         key = obligation_key(ob)
         if key in self._memo:
             self.hits += 1
             return key, self._touch(self._memo[key])
         hit = self._load(key, ob)
+        if hit is None:
+            hit = self._from_twin(key, ob)
         return key, (self._touch(hit) if hit is not None else None)
+
+    def _canon(self, key: str, ob: Obligation) -> str | None:
+        # only obligations the verifier decides with one plain certificate (fewer than three
+        # variables: never split as separable) can share answers
+        if len(ob.variables) >= 3 or not self.twins_enabled:
+            return None
+        if key not in self._canon_of:
+            from cvnl_lang.verify.pipeline.twins import canonical_key
+            self._canon_of[key] = canonical_key(ob)
+        return self._canon_of[key]
+
+    def _register_twin(self, key: str, e: Entry) -> None:
+        from cvnl_lang.verify.pipeline.twins import shareable
+        if e.answer in ("PROVED", "BOUNDED", "EMPTY") and shareable(e.certificate):
+            canon = self._canon(key, e.obligation)
+            if canon is not None:
+                with self._twin_lock:
+                    self._twins.setdefault(canon, (e, key))
+
+    def _from_twin(self, key: str, ob: Obligation) -> Entry | None:
+        """An entry for ``ob`` renamed from its decided twin's (None if there is none)."""
+        canon = self._canon(key, ob)
+        if canon is None:
+            return None
+        with self._twin_lock:
+            waiting = self._inflight.get(canon)
+        if waiting is not None:
+            waiting.wait()  # a twin is being decided by another thread right now
+        with self._twin_lock:
+            rec = self._twins.get(canon)
+        if rec is None:
+            return None
+        twin, twin_key = rec
+        cert = twin.certificate
+        if cert is None and self.cache_dir is not None:
+            try:
+                cert = json.loads((self.cache_dir / f"{twin_key}.json").read_text()).get("certificate")
+            except (OSError, ValueError):
+                cert = None
+        if cert is None:
+            return None
+        from cvnl_lang.verify.pipeline.twins import renamed_certificate
+        e = Entry(ob.id, ob.kind, twin.query, twin.answer, twin.bound, twin.lower, 0.0, twin.leaves,
+                  self._origin(ob), twin.solver, {**ob.meta, "twin_of": twin.id},
+                  renamed_certificate(cert, ob), ob)
+        self.twinned += 1
+        self._memo[key] = e
+        self._append(e)
+        self._store(key, e)
+        return e
+
+    def _claim(self, key: str, ob: Obligation):
+        """Mark ``ob``'s twin class as being decided by this thread; returns the release function."""
+        canon = self._canon(key, ob)
+        if canon is None:
+            return lambda: None
+        with self._twin_lock:
+            if canon in self._inflight:
+                return lambda: None
+            ev = self._inflight[canon] = threading.Event()
+
+        def release():
+            with self._twin_lock:
+                self._inflight.pop(canon, None)
+            ev.set()
+        return release
 
     def sup(self, ob: Obligation, tol: float | None = None) -> Entry:
         """Certified upper bound of sup goal over the region (answer BOUNDED or EMPTY)."""
@@ -214,9 +290,13 @@ class Ledger:
         if known is not None:
             return known
         self.on_event("running", ob)
-        t0 = time.perf_counter()
-        res = self.verifier.sup(ob, tol if tol is not None else self.tol)
-        return self._touch(self._record_sup(key, ob, res, time.perf_counter() - t0))
+        release = self._claim(key, ob)
+        try:
+            t0 = time.perf_counter()
+            res = self.verifier.sup(ob, tol if tol is not None else self.tol)
+            return self._touch(self._record_sup(key, ob, res, time.perf_counter() - t0))
+        finally:
+            release()
 
     def _record_sup(self, key: str, ob: Obligation, res, dt: float) -> Entry:
         if getattr(res, "empty", False):
@@ -231,16 +311,31 @@ class Ledger:
         self.decided.append(e)
         self._memo[key] = e
         self._append(e)
+        self._register_twin(key, e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e
+
+    def _todo(self, keys: list[str], obs: list[Obligation]) -> list[int]:
+        """Indices of a batch the verifier must decide: not memoised, cached or twinned, and only
+        the first of twins within the batch (the others are renamed from it afterwards)."""
+        todo, seen = [], set()
+        for i, (k, ob) in enumerate(zip(keys, obs)):
+            if k in self._memo or self._load(k, ob) is not None or self._from_twin(k, ob) is not None:
+                continue
+            canon = self._canon(k, ob)
+            if canon is not None and canon in seen:
+                continue
+            seen.add(canon)
+            todo.append(i)
+        return todo
 
     def sup_many(self, obs: list[Obligation], tol: float | None = None) -> list[Entry]:
         """``sup`` of independent queries; the verifier may decide the unanswered ones in parallel
         (``verifier.sup_many``: a process pool, or a Dask cluster)."""
         tol = tol if tol is not None else self.tol
         keys = [obligation_key(ob) for ob in obs]
-        todo = [i for i, (k, ob) in enumerate(zip(keys, obs)) if k not in self._memo and self._load(k, ob) is None]
+        todo = self._todo(keys, obs)
         many = getattr(self.verifier, "sup_many", None)
         if many is not None and len(todo) > 1:
             for i in todo:
@@ -261,7 +356,7 @@ class Ledger:
     def prove_many(self, obs: list[Obligation], **limits) -> list[Entry]:
         """``prove`` of independent obligations, in parallel where the verifier can."""
         keys = [obligation_key(ob) for ob in obs]
-        todo = [i for i, (k, ob) in enumerate(zip(keys, obs)) if k not in self._memo and self._load(k, ob) is None]
+        todo = self._todo(keys, obs)
         many = getattr(self.verifier, "prove_many", None)
         if many is not None and len(todo) > 1:
             t0 = time.perf_counter()
@@ -276,9 +371,13 @@ class Ledger:
         if known is not None:
             return known
         self.on_event("running", ob)
-        t0 = time.perf_counter()
-        res = self.verifier.prove(ob, **limits)
-        return self._touch(self._record_proof(key, ob, res, time.perf_counter() - t0))
+        release = self._claim(key, ob)
+        try:
+            t0 = time.perf_counter()
+            res = self.verifier.prove(ob, **limits)
+            return self._touch(self._record_proof(key, ob, res, time.perf_counter() - t0))
+        finally:
+            release()
 
     def _record_proof(self, key: str, ob: Obligation, res, dt: float) -> Entry:
         e = Entry(ob.id, ob.kind, False, res.status, _frac_text(ob.bound), None, dt,
@@ -289,6 +388,7 @@ class Ledger:
         self.decided.append(e)
         self._memo[key] = e
         self._append(e)
+        self._register_twin(key, e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e

@@ -113,7 +113,20 @@ class NumericVerifier:
 
     def __init__(self, points: int = GRID_POINTS):
         self.points = points
-        self._compiled: dict[int, _Compiled] = {}
+        self._compiled: dict[tuple, _Compiled] = {}
+
+    def _compiled_for(self, ob: Obligation) -> _Compiled:
+        # searches ask the same expressions at many levels: compile (lambdify) each once. The
+        # key holds the expressions themselves and the function objects' identities; the cached
+        # value keeps those objects alive, so an identity cannot be reused while it is cached.
+        key = (tuple(ob.variables), ob.goal, tuple(c.expr for c in ob.region),
+               tuple(sorted((name, id(fn)) for name, fn in ob.functions.items())))
+        comp = self._compiled.get(key)
+        if comp is None:
+            if len(self._compiled) >= 4096:
+                self._compiled.clear()
+            comp = self._compiled[key] = _Compiled(ob)
+        return comp
 
     def _grid(self, ob: Obligation) -> np.ndarray:
         n = len(ob.variables)
@@ -128,7 +141,7 @@ class NumericVerifier:
         return np.stack([m.ravel() for m in mesh], axis=1).reshape(-1, n)
 
     def sup(self, ob: Obligation, tol: float = 0.0) -> NumericSup:
-        comp = _Compiled(ob)
+        comp = self._compiled_for(ob)
         X = self._grid(ob)
         vals = comp.evaluate(X)
         goal, cons = vals[0], vals[1:]

@@ -1,0 +1,69 @@
+"""Twin obligations: equal up to the names of their variables and networks.
+
+Identical subsystems (vdp10 has μ = 0.81 and μ = 1.7 twice, with one trained network each) ask
+Step 0 the same questions under other names. Deciding one and renaming its answer is sound: the
+leaf boxes of a branch-and-bound certificate are positional, every leaf test is the same
+floating-point computation on the same numbers, and the renamed certificate is the twin's own
+obligation's certificate (``cvnlc recheck`` re-checks it as such).
+
+Only single-certificate answers (format cvnl.bnb/1 with its own leaves) are shared; product
+certificates of separable obligations name sub-expressions and are decided normally.
+"""
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import sympy as sp
+from sympy.core.function import AppliedUndef
+
+from cvnl_lang.compiler.obligation import Obligation
+
+
+def _network_digest(fn) -> str:
+    h = hashlib.sha256(str(fn.activation).encode())
+    for W, b in fn.layers:
+        h.update(repr(np.shape(W)).encode())
+        h.update(np.ascontiguousarray(W, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(b, dtype="<f8").tobytes())
+    return h.hexdigest()[:16]
+
+
+def canonical_key(ob: Obligation) -> str | None:
+    """A digest equal for obligations that differ only in variable and network names (and in
+    id, origin and meta); None when the obligation is not one we share (a network input that is
+    not one of its variables, say)."""
+    pos = {v: sp.Symbol(f"_v{k}", real=True) for k, v in enumerate(ob.variables)}
+    nets = {}
+    for name, fn in ob.functions.items():
+        if any(x not in pos for x in fn.inputs):
+            return None
+        nets[name] = sp.Function("_N" + _network_digest(fn))
+
+    def canon(e):
+        e = sp.sympify(e).xreplace(pos)
+        if nets:
+            e = e.replace(lambda a: isinstance(a, AppliedUndef) and a.func.__name__ in nets,
+                          lambda a: nets[a.func.__name__](*a.args))
+        return str(e)
+
+    h = hashlib.sha256()
+    h.update(ob.kind.encode())
+    h.update(repr([(str(ob.box[v][0]), str(ob.box[v][1])) for v in ob.variables]).encode())
+    for c in ob.region:
+        h.update(f"{canon(c.expr)}|{c.lo}|{c.hi}".encode())
+    h.update(canon(ob.goal).encode())
+    h.update(str(ob.bound).encode())
+    for name in sorted(nets):  # each network's inputs, positionally
+        h.update(f"{nets[name].__name__}{[str(pos[x]) for x in ob.functions[name].inputs]}".encode())
+    return h.hexdigest()[:24]
+
+
+def shareable(certificate) -> bool:
+    return isinstance(certificate, dict) and isinstance(certificate.get("leaves"), list) \
+        and "factors" not in certificate
+
+
+def renamed_certificate(certificate: dict, ob: Obligation) -> dict:
+    """The twin's certificate as the certificate of ``ob`` (same leaves, tests and bound)."""
+    return {**certificate, "obligation": ob.id, "variables": [str(v) for v in ob.variables]}
