@@ -163,3 +163,34 @@ def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
     assert sum(near) >= 40   # the re-evaluated band is exercised
     for level in levels:
         assert grid.count_below(float(level)) == int(np.count_nonzero(V64 <= level))
+
+
+def test_area_prefetch_and_foreground_compute_each_grid_once(monkeypatch):
+    """The background prefetch and a foreground request for the same grid share one computation."""
+    import sys
+    import threading
+    import time
+    sys.path.insert(0, "tests")
+    from ir_fixtures import toy2
+    from cvnl_lang.compiler.passes.candidates import neural_candidate
+    from cvnl_lang.compiler.passes.derive import derive
+    from cvnl_lang.report import area
+    ir = toy2()
+    der = derive(ir)
+    sub = ir.subsystem("A")
+    cand = neural_candidate(der, "A", [(np.array([[1.0, 0.0]]), np.array([0.123])),
+                                       (np.array([[1.0]]), np.array([0.0]))])
+    calls = []
+    real = area._compute_grid
+
+    def slow(*a):
+        calls.append(threading.current_thread().name)
+        time.sleep(0.3)
+        return real(*a)
+    monkeypatch.setattr(area, "_compute_grid", slow)
+    t = area.prefetch([(cand, sub)], shape=(201, 201))
+    time.sleep(0.05)
+    grid = area._grid_values(cand, sub, (201, 201))   # waits for the prefetch thread's result
+    t.join()
+    assert calls == ["area-prefetch"]
+    assert area._grid_values(cand, sub, (201, 201)) is grid

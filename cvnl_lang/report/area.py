@@ -5,6 +5,8 @@ report, not part of any proof."""
 from __future__ import annotations
 
 import hashlib
+import os
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -77,13 +79,63 @@ class _Grid:
         return far + int(np.count_nonzero(exact <= level))
 
 
+_lock = threading.Lock()
+_pending: dict[str, threading.Event] = {}   # grids being computed (by the prefetch thread, say)
+
+
 def _grid_values(cand, sub, shape) -> _Grid:
-    global _cached_bytes
     key = _content_key(cand, sub, shape)
-    hit = _cache.get(key)
-    if hit is not None:
-        _cache.move_to_end(key)
+    while True:
+        with _lock:
+            hit = _cache.get(key)
+            if hit is not None:
+                _cache.move_to_end(key)
+                return hit
+            waiting = _pending.get(key)
+            if waiting is None:
+                mine = _pending[key] = threading.Event()
+                break
+        waiting.wait()  # another thread computes this grid: use its result
+    try:
+        hit = _compute_grid(cand, sub, shape)
+        _insert(key, hit)
         return hit
+    finally:
+        with _lock:
+            _pending.pop(key, None)
+        mine.set()
+
+
+def _insert(key: str, grid: _Grid) -> None:
+    global _cached_bytes
+    with _lock:
+        _cache[key] = grid
+        _cached_bytes += grid.nbytes
+        while _cached_bytes > CACHE_BYTES and len(_cache) > 1:
+            _k, old = _cache.popitem(last=False)
+            _cached_bytes -= old.nbytes
+
+
+def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread:
+    """Compute the grids of [(candidate, subsystem)] in a background thread at the lowest CPU
+    priority (Linux: per thread), so they fill the cores the verifier leaves idle and are ready
+    when the report measures areas. Grids depend on the candidate only, never on levels."""
+    def work():
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except (AttributeError, OSError):
+            pass  # not Linux: an ordinary thread
+        for cand, sub in items:
+            try:
+                _grid_values(cand, sub, shape)
+            except Exception:  # noqa: BLE001 - the report recomputes (and reports) it in the foreground
+                return
+    t = threading.Thread(target=work, name="area-prefetch", daemon=True)
+    t.start()
+    return t
+
+
+def _compute_grid(cand, sub, shape) -> _Grid:
     n = len(sub.states)
     side = shape if len(shape) == n else tuple([int(round((shape[0] * shape[-1]) ** (1 / n)))] * n)
     axes = [np.linspace(float(st.lo), float(st.hi), k) for st, k in zip(sub.states, side)]
@@ -99,15 +151,8 @@ def _grid_values(cand, sub, shape) -> _Grid:
         exact = comp.evaluate(X[sample])[0]
         err = float(np.max(np.abs(exact - V[sample].astype(np.float64))))
         band = SAFETY * err + 1e-6 * (1.0 + float(np.max(np.abs(exact))))
-        hit = _Grid(V, vol, axes, comp, band)
-    else:
-        hit = _Grid(comp.evaluate(X)[0], vol, axes)
-    _cache[key] = hit
-    _cached_bytes += hit.nbytes
-    while _cached_bytes > CACHE_BYTES and len(_cache) > 1:
-        _k, old = _cache.popitem(last=False)
-        _cached_bytes -= old.nbytes
-    return hit
+        return _Grid(V, vol, axes, comp, band)
+    return _Grid(comp.evaluate(X)[0], vol, axes)
 
 
 def sublevel_area(cand, sub, level, shape=DEFAULT_GRID) -> float:

@@ -47,7 +47,9 @@ class Context:
     margin: Fraction
     level_tol: float = 1e-4
     gain_tol: float = 1e-5
-    box_tol: float = 1e-4
+    # source boxes bound coordinates (magnitudes ~1-5) to 1e-3: a looser box changes the coupling
+    # gains by ~1e-4 relative, and the sups cost a quarter less than at 1e-4
+    box_tol: float = 1e-3
 
     def origin(self, name):
         try:

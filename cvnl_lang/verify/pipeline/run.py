@@ -60,6 +60,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     ctx = engine.Context(ir, der, candidates, ledger, eps=eps, margin=eps)
     kinds = [k for k in candidate_kinds(st.steps) if k in candidates]
     timings, notes, steps = {}, [], []
+    _prefetch_areas(ir, candidates, kinds)
 
     t = time.perf_counter()
     iso = engine.step0(ctx, kinds)
@@ -146,3 +147,14 @@ def _better(ctx, kind, uni, best):
     add_gains(ctx, chosen.detail["chain"])
     chosen.detail["gains_s"] = time.perf_counter() - t
     return chosen
+
+
+def _prefetch_areas(ir, candidates: dict, kinds: list[str]) -> None:
+    """Start computing the learned candidates' area grids (the report's largest cost) in the
+    background, where they fit the grid cache: they then fill cores the verifier leaves idle."""
+    from cvnl_lang.report import area
+    items = [(candidates[k][s.name], s) for k in kinds if k != "quadratic" for s in ir.subsystems
+             if s.name in candidates[k]]
+    per_grid = 4 * area.DEFAULT_GRID[0] * area.DEFAULT_GRID[1]  # float32 values
+    if items and len(items) * per_grid <= area.CACHE_BYTES // 2:
+        area.prefetch(items)
