@@ -17,6 +17,20 @@ from .rounding import F64
 
 # candidate witnesses per sup batch evaluated rigorously, after a plain-float screen of all of them
 WITNESS_PICKS = 64
+# A batch costs ~16 ms however small (hundreds of torch calls) plus ~50 us per box (2x30 network):
+# while few boxes are left to split, each is bisected repeatedly (the same rule, so the leaves are
+# still those of repeated bisection) until the batch has about this many boxes.
+MIN_BATCH = 256
+MAX_SPLIT_DEPTH = 4
+
+
+def _split_to_batch(ev: Evaluator, lo: torch.Tensor, hi: torch.Tensor, depth: int = MAX_SPLIT_DEPTH):
+    lo, hi = ev.split(lo, hi)
+    for _ in range(depth - 1):
+        if lo.shape[0] * 2 > MIN_BATCH:
+            break
+        lo, hi = ev.split(lo, hi)
+    return lo, hi
 
 
 @dataclass
@@ -119,6 +133,11 @@ def _prove_separable(ob: Obligation, split, opt: VerifierOptions, t0: float) -> 
         tol /= 100.0
 
 
+def pending_small(stack: list, lo: torch.Tensor) -> bool:
+    """Few boxes left to process: the next batch would be mostly fixed cost."""
+    return sum(x.shape[0] for x in stack) + 2 * lo.shape[0] < MIN_BATCH
+
+
 def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
     stack_lo, stack_hi = [ev.root_lo[None]], [ev.root_hi[None]]
     pending = 1
@@ -170,7 +189,7 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
                                   counterexample_value=float(gv[0][k]))
             if ((hi - lo) < opt.min_width).all(1).any():
                 return result("UNKNOWN", reason=f"minimum box width {opt.min_width} reached undecided")
-            lo, hi = ev.split(lo, hi)
+            lo, hi = _split_to_batch(ev, lo, hi) if pending_small(stack_lo, lo) else ev.split(lo, hi)
             stack_lo.append(lo), stack_hi.append(hi)
         pending = sum(x.shape[0] for x in stack_lo)
     return result("PROVED")
@@ -227,7 +246,7 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
         top = torch.topk(score, take).indices
         keep = torch.ones(q_ub.shape[0], dtype=torch.bool)
         keep[top] = False
-        lo, hi = ev.split(q_lo[top], q_hi[top])
+        lo, hi = _split_to_batch(ev, q_lo[top], q_hi[top])
         q_lo, q_hi, q_ub = q_lo[keep], q_hi[keep], q_ub[keep]
         processed += lo.shape[0]
         # the interval intersection matters for big boxes; once boxes are small, every 4th batch
