@@ -19,8 +19,9 @@ from .rounding import F64
 WITNESS_PICKS = 64
 # A batch costs ~16 ms however small (hundreds of torch calls) plus ~50 us per box (2x30 network):
 # while few boxes are left to split, each is bisected repeatedly (the same rule, so the leaves are
-# still those of repeated bisection) until the batch has about this many boxes.
-MIN_BATCH = 256
+# still those of repeated bisection) until the batch has about this many boxes (1024 beat 256 by
+# ~17% on gain queries, at ~1% more leaves).
+MIN_BATCH = 1024
 MAX_SPLIT_DEPTH = 4
 
 
