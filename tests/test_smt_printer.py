@@ -153,3 +153,24 @@ def test_quadratic_file_is_the_exact_negation(vdp):
     assert "(assert (<= 0.2243 " in text and " 1.9588))" in text
     assert re.search(r"\(assert \(> .* \(- 0\.0001\)\)\)", text)
     assert "1.425" in text  # P11 = mu/2 + 1/mu = 57/40 exactly
+
+
+def test_fast_float_literals_equal_the_exact_fraction_expansion():
+    """Network weights print through Decimal(float); the text must be the exact terminating decimal
+    of the float64 (the Fraction path), for random bit patterns (tiny, huge, subnormal) and -0.0."""
+    import math
+    import random
+    import struct
+    from fractions import Fraction
+
+    from cvnl_lang.compiler.backends.smtlib.numerals import float_literal, real_literal, terminating_decimal
+
+    def exact(x):
+        q = Fraction(x)
+        return f"(- {terminating_decimal(-q)})" if q < 0 else terminating_decimal(q)
+    rng = random.Random(7)
+    values = [0.0, -0.0, 1.0, 0.5, 0.1, -2.0, 1e22, 5e-324, -1.7976931348623157e308]
+    values += [struct.unpack("<d", struct.pack("<Q", rng.getrandbits(64)))[0] for _ in range(3000)]
+    values += [rng.gauss(0, 1) for _ in range(3000)]
+    for x in (v for v in values if math.isfinite(v)):
+        assert float_literal(x + 0.0) == exact(x) == real_literal(x), x

@@ -7,7 +7,10 @@ exponent (z3 rejects ``1e-5``). A float64 prints as the exact decimal of its bin
 """
 from __future__ import annotations
 
+import math
+from decimal import Decimal
 from fractions import Fraction
+from functools import lru_cache
 
 
 def terminating_decimal(q: Fraction) -> str | None:
@@ -33,10 +36,26 @@ def terminating_decimal(q: Fraction) -> str | None:
     return digits[:-k] + "." + digits[-k:]
 
 
+@lru_cache(maxsize=1 << 16)
+def float_literal(x: float) -> str:
+    """real_literal of a finite float64, fast: Decimal(float) is the exact binary value, and its
+    fixed-point text is the terminating decimal expansion (networks print thousands of weights,
+    each several times; tests check the agreement with the Fraction path)."""
+    if not math.isfinite(x):
+        raise ValueError(f"not a finite float: {x!r}")
+    if x < 0:
+        return f"(- {float_literal(-x)})"
+    text = format(Decimal(x), "f")
+    if "." not in text:
+        return text + ".0"
+    text = text.rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
 def real_literal(q: Fraction | int | float) -> str:
     """An exact SMT-LIB Real term for q."""
     if isinstance(q, float):
-        q = Fraction(q)  # the exact binary value of the float64
+        return float_literal(q + 0.0)  # + 0.0: -0.0 prints as 0.0, as Fraction(-0.0) does
     q = Fraction(q)
     if q < 0:
         return f"(- {real_literal(-q)})"
