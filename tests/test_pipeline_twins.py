@@ -54,12 +54,13 @@ def test_identical_subsystems_share_renamed_answers(tmp_path):
 
 
 def test_twins_give_the_levels_of_separate_decisions(tmp_path, monkeypatch):
-    from cvnl_lang.verify.pipeline import ledger
+    from cvnl_lang.verify.pipeline import twins
+    real_digest = twins.TwinRegistry.digest
     src = tmp_path / "twins3.net"
     src.write_text(TWINS)
     runs = {}
     for share in (True, False):
-        monkeypatch.setattr(ledger.Ledger, "_canon", ledger.Ledger._canon if share else (lambda self, k, ob: None))
+        monkeypatch.setattr(twins.TwinRegistry, "digest", real_digest if share else (lambda self, k, ob: None))
         out = tmp_path / f"run_{share}"
         assert main(["verify", str(src), "-o", str(out), "--search", "uniform", "--no-plots", "--jobs", "1"]) == 0
         runs[share] = json.loads((out / "certificate.json").read_text())

@@ -19,6 +19,7 @@ from typing import Any
 
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.fsutil import atomic_write_text
+from cvnl_lang.verify.pipeline.twins import TwinRegistry
 
 
 def _frac_text(x) -> str | None:
@@ -107,13 +108,8 @@ class Ledger:
         self.decided: list[Entry] = []  # answers the verifier computed in this run (not memo or cache)
         # per thread: the open recorders, and (inside map_threads) the entries decided so far
         self._local = threading.local()
-        # twins (see twins.py): canonical digest -> (decided entry, its key); in-flight digests
-        self.twinned = 0
-        self.twins_enabled = twins  # off for estimating ledgers (nothing to share, only a cost)
-        self._twins: dict[str, tuple[Entry, str]] = {}
-        self._inflight: dict[str, threading.Event] = {}
-        self._canon_of: dict[str, str | None] = {}
-        self._twin_lock = threading.Lock()
+        # answers shared by obligations equal up to names (identical subsystems; see twins.py)
+        self.twins = TwinRegistry(enabled=twins)
 
     @property
     def _recorders(self) -> list[list[Entry]]:
@@ -218,71 +214,22 @@ class Ledger:
             hit = self._from_twin(key, ob)
         return key, (self._touch(hit) if hit is not None else None)
 
-    def _canon(self, key: str, ob: Obligation) -> str | None:
-        # only obligations the verifier decides with one plain certificate (fewer than three
-        # variables: never split as separable) can share answers
-        if len(ob.variables) >= 3 or not self.twins_enabled:
-            return None
-        if key not in self._canon_of:
-            from cvnl_lang.verify.pipeline.twins import canonical_key
-            self._canon_of[key] = canonical_key(ob)
-        return self._canon_of[key]
-
-    def _register_twin(self, key: str, e: Entry) -> None:
-        from cvnl_lang.verify.pipeline.twins import shareable
-        if e.answer in ("PROVED", "BOUNDED", "EMPTY") and shareable(e.certificate):
-            canon = self._canon(key, e.obligation)
-            if canon is not None:
-                with self._twin_lock:
-                    self._twins.setdefault(canon, (e, key))
+    @property
+    def twinned(self) -> int:
+        return self.twins.renamed
 
     def _from_twin(self, key: str, ob: Obligation) -> Entry | None:
         """An entry for ``ob`` renamed from its decided twin's (None if there is none)."""
-        canon = self._canon(key, ob)
-        if canon is None:
+        found = self.twins.twin_of(key, ob, self.cache_dir)
+        if found is None:
             return None
-        with self._twin_lock:
-            waiting = self._inflight.get(canon)
-        if waiting is not None:
-            waiting.wait()  # a twin is being decided by another thread right now
-        with self._twin_lock:
-            rec = self._twins.get(canon)
-        if rec is None:
-            return None
-        twin, twin_key = rec
-        cert = twin.certificate
-        if cert is None and self.cache_dir is not None:
-            try:
-                cert = json.loads((self.cache_dir / f"{twin_key}.json").read_text()).get("certificate")
-            except (OSError, ValueError):
-                cert = None
-        if cert is None:
-            return None
-        from cvnl_lang.verify.pipeline.twins import renamed_certificate
+        twin, cert = found
         e = Entry(ob.id, ob.kind, twin.query, twin.answer, twin.bound, twin.lower, 0.0, twin.leaves,
-                  self._origin(ob), twin.solver, {**ob.meta, "twin_of": twin.id},
-                  renamed_certificate(cert, ob), ob)
-        self.twinned += 1
+                  self._origin(ob), twin.solver, {**ob.meta, "twin_of": twin.id}, cert, ob)
         self._memo[key] = e
         self._append(e)
         self._store(key, e)
         return e
-
-    def _claim(self, key: str, ob: Obligation):
-        """Mark ``ob``'s twin class as being decided by this thread; returns the release function."""
-        canon = self._canon(key, ob)
-        if canon is None:
-            return lambda: None
-        with self._twin_lock:
-            if canon in self._inflight:
-                return lambda: None
-            ev = self._inflight[canon] = threading.Event()
-
-        def release():
-            with self._twin_lock:
-                self._inflight.pop(canon, None)
-            ev.set()
-        return release
 
     def sup(self, ob: Obligation, tol: float | None = None) -> Entry:
         """Certified upper bound of sup goal over the region (answer BOUNDED or EMPTY)."""
@@ -290,7 +237,7 @@ class Ledger:
         if known is not None:
             return known
         self.on_event("running", ob)
-        release = self._claim(key, ob)
+        release = self.twins.claim(key, ob)
         try:
             t0 = time.perf_counter()
             res = self.verifier.sup(ob, tol if tol is not None else self.tol)
@@ -311,7 +258,7 @@ class Ledger:
         self.decided.append(e)
         self._memo[key] = e
         self._append(e)
-        self._register_twin(key, e)
+        self.twins.register(key, e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e
@@ -323,10 +270,10 @@ class Ledger:
         for i, (k, ob) in enumerate(zip(keys, obs)):
             if k in self._memo or self._load(k, ob) is not None or self._from_twin(k, ob) is not None:
                 continue
-            canon = self._canon(k, ob)
-            if canon is not None and canon in seen:
+            digest = self.twins.digest(k, ob)
+            if digest is not None and digest in seen:
                 continue
-            seen.add(canon)
+            seen.add(digest)
             todo.append(i)
         return todo
 
@@ -371,7 +318,7 @@ class Ledger:
         if known is not None:
             return known
         self.on_event("running", ob)
-        release = self._claim(key, ob)
+        release = self.twins.claim(key, ob)
         try:
             t0 = time.perf_counter()
             res = self.verifier.prove(ob, **limits)
@@ -388,7 +335,7 @@ class Ledger:
         self.decided.append(e)
         self._memo[key] = e
         self._append(e)
-        self._register_twin(key, e)
+        self.twins.register(key, e)
         self._store(key, e)
         self.on_event(e.answer, ob)
         return e

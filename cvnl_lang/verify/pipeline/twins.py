@@ -12,6 +12,9 @@ certificates of separable obligations name sub-expressions and are decided norma
 from __future__ import annotations
 
 import hashlib
+import json
+import threading
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -67,3 +70,73 @@ def shareable(certificate) -> bool:
 def renamed_certificate(certificate: dict, ob: Obligation) -> dict:
     """The twin's certificate as the certificate of ``ob`` (same leaves, tests and bound)."""
     return {**certificate, "obligation": ob.id, "variables": [str(v) for v in ob.variables]}
+
+
+class TwinRegistry:
+    """The ledger's record of decided answers by canonical digest, and of digests being decided
+    right now by some thread (a twin's query then waits for that answer instead of repeating it)."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self.renamed = 0
+        self._decided: dict[str, tuple] = {}        # digest -> (entry, its cache key)
+        self._inflight: dict[str, threading.Event] = {}
+        self._digest_of: dict[str, str | None] = {}
+        self._lock = threading.Lock()
+
+    def digest(self, key: str, ob: Obligation) -> str | None:
+        # only obligations decided with one plain certificate (fewer than three variables: never
+        # split as separable) share answers
+        if not self.enabled or len(ob.variables) >= 3:
+            return None
+        if key not in self._digest_of:
+            self._digest_of[key] = canonical_key(ob)
+        return self._digest_of[key]
+
+    def register(self, key: str, entry) -> None:
+        if entry.answer in ("PROVED", "BOUNDED", "EMPTY") and shareable(entry.certificate):
+            d = self.digest(key, entry.obligation)
+            if d is not None:
+                with self._lock:
+                    self._decided.setdefault(d, (entry, key))
+
+    def twin_of(self, key: str, ob: Obligation, cache_dir: Path | None):
+        """(the twin's entry, ``ob``'s renamed certificate), or None; waits while a twin is being decided."""
+        d = self.digest(key, ob)
+        if d is None:
+            return None
+        with self._lock:
+            waiting = self._inflight.get(d)
+        if waiting is not None:
+            waiting.wait()
+        with self._lock:
+            rec = self._decided.get(d)
+        if rec is None:
+            return None
+        twin, twin_key = rec
+        cert = twin.certificate
+        if cert is None and cache_dir is not None:  # its leaves were moved to the answer cache
+            try:
+                cert = json.loads((cache_dir / f"{twin_key}.json").read_text()).get("certificate")
+            except (OSError, ValueError):
+                cert = None
+        if cert is None:
+            return None
+        self.renamed += 1
+        return twin, renamed_certificate(cert, ob)
+
+    def claim(self, key: str, ob: Obligation):
+        """Mark ``ob``'s digest as being decided by this thread; returns the release function."""
+        d = self.digest(key, ob)
+        if d is None:
+            return lambda: None
+        with self._lock:
+            if d in self._inflight:
+                return lambda: None
+            ev = self._inflight[d] = threading.Event()
+
+        def release():
+            with self._lock:
+                self._inflight.pop(d, None)
+            ev.set()
+        return release
