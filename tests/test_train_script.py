@@ -31,7 +31,9 @@ def test_standalone_one_epoch_and_weights_only_load(tmp_path):
     proc = _run(job.script, tmp_path / "w", "--epochs", "1")
     assert proc.returncode == 0, proc.stderr
     events = _events(proc)
-    assert [e["event"] for e in events] == ["data", "epoch", "done"]
+    # the fast preset trains two restarts (independent initialisations) and keeps the better one
+    assert [e["event"] for e in events] == ["data", "epoch", "epoch", "done"]
+    assert [(e["restart"], e["epoch"], e["epochs"]) for e in events if e["event"] == "epoch"] == [(0, 1, 2), (1, 2, 2)]
     for sub in ("S5", "S6"):  # one run, weights for both identical subsystems
         state = torch.load(tmp_path / "w" / f"{sub}.pt", weights_only=True)
         assert list(state) == ["layers.0.weight", "layers.0.bias", "layers.1.weight", "layers.1.bias",
@@ -41,6 +43,10 @@ def test_standalone_one_epoch_and_weights_only_load(tmp_path):
         assert meta["hash"] == job.hash and meta["subsystem"] == sub
         assert meta["settings"]["epochs"] == 1 and meta["overrides"] == {"epochs": 1}
         assert meta["architecture"]["hidden"] == [8, 8]
+        estimates = meta["restarts"]["estimates"]
+        assert len(estimates) == 2 and estimates[0] != estimates[1]
+        assert meta["restarts"]["chosen"] == max(range(2), key=lambda i: estimates[i]["area"])
+        assert all(0 <= e["area"] <= 5 * 11 for e in estimates)
         assert set(meta["final_losses"]) >= {"residual_holdout", "data_mse_holdout", "boundary_holdout"}
         assert all(np.isfinite(v) for v in meta["final_losses"].values() if v is not None)
         # P solves A'P + PA = -I for A = Df(0) of reversed Van der Pol with mu = 0.81.
@@ -69,10 +75,21 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
     resumed = _run(script, tmp_path / "b", "--epochs", "3")
     assert resumed.returncode == 0, resumed.stderr
     kinds = [e["event"] for e in _events(resumed)]
-    assert kinds == ["data", "resume", "epoch", "done"] and _events(resumed)[1]["epoch"] == 2
+    # two restarts of 3 epochs: the rest of restart 0, then restart 1
+    assert kinds == ["data", "resume"] + ["epoch"] * 4 + ["done"] and _events(resumed)[1]["epoch"] == 2
     a = torch.load(tmp_path / "a" / "S1.pt", weights_only=True)
     b = torch.load(tmp_path / "b" / "S1.pt", weights_only=True)
     assert all(torch.equal(a[k], b[k]) for k in a)  # deterministic: per-epoch seeds + optimizer state
+    # killed in the second restart: the finished first one is kept in the checkpoint
+    killed = _run(script, tmp_path / "d", "--epochs", "3", "--stop-after-epoch", "4")
+    assert killed.returncode == 75
+    resumed = _run(script, tmp_path / "d", "--epochs", "3")
+    assert [e["event"] for e in _events(resumed)] == ["data", "resume", "epoch", "epoch", "done"]
+    d = torch.load(tmp_path / "d" / "S1.pt", weights_only=True)
+    assert all(torch.equal(a[k], d[k]) for k in a)
+    meta_a = json.loads((tmp_path / "a" / "S1.json").read_text())["restarts"]
+    meta_d = json.loads((tmp_path / "d" / "S1.json").read_text())["restarts"]
+    assert meta_a == meta_d
     # A checkpoint of other settings (here: other epochs) is not resumed from.
     killed = _run(script, tmp_path / "c", "--epochs", "3", "--stop-after-epoch", "1")
     assert killed.returncode == 75

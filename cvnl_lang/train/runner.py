@@ -33,6 +33,12 @@ def job_is_current(job: TrainingJob, weights_dir: Path) -> bool:
     return True
 
 
+def _epochs_in_all(job) -> int:
+    """Epochs over all restarts: the scripts count their progress that way."""
+    t = job.settings["training"]
+    return int(t["epochs"]) * int(t.get("restarts", 1))
+
+
 class _Progress:
     """rich bars on a terminal; one line per finished job when stderr is not one; or silence."""
 
@@ -47,8 +53,8 @@ class _Progress:
                              TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
                              transient=False, redirect_stdout=False, redirect_stderr=False)
         self.total = self.bars.add_task("overall", total=len(jobs), status="")
-        self.tasks = {j.name: self.bars.add_task(", ".join(j.subsystems), total=int(j.settings["training"]["epochs"]),
-                                                 status="waiting") for j in jobs}
+        self.tasks = {j.name: self.bars.add_task(", ".join(j.subsystems), total=_epochs_in_all(j), status="waiting")
+                      for j in jobs}
 
     def __enter__(self):
         if self.bars is not None:

@@ -22,7 +22,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash 8268c8ce379eb4072efc28ab97ee73d16b7ff668d160572b7f8aade8c9072853.
+Content hash c2e60e243f02165ebf6372ad9c540ba6b85d88f73bd2a35d20ccb8465e4e32c4.
 """
 import argparse
 import hashlib
@@ -36,7 +36,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "8268c8ce379eb4072efc28ab97ee73d16b7ff668d160572b7f8aade8c9072853"
+HASH = "c2e60e243f02165ebf6372ad9c540ba6b85d88f73bd2a35d20ccb8465e4e32c4"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -56,18 +56,20 @@ SETTINGS = {'batch': 1024,
  'data_dt': '0.01',
  'data_horizon': '40',
  'divergence_factor': '100',
- 'epochs': 40,
+ 'epochs': 60,
  'holdout_collocation': 20000,
  'holdout_data': 1000,
- 'lbfgs_points': 16384,
- 'lbfgs_steps': 1000,
+ 'lbfgs_points': 8192,
+ 'lbfgs_steps': 1500,
  'loss_weights': {'boundary': '1', 'data': '1', 'residual': '1'},
  'lr': '3e-3',
  'lr_final': '1e-5',
  'optimizer': 'adam',
  'residual_origin_weight': '0.25',
+ 'restarts': 2,
  'sampling': 'resample',
  'schedule': 'cosine',
+ 'score_floor': '0.05',
  'seed': 0}
 
 
@@ -106,10 +108,12 @@ class ZubovNet(torch.nn.Module):
         return self.final_layer(h)[:, 0], (t @ self.final_layer.weight.T)[:, 0]
 
 
-def generator(*parts):
+def generator(*parts, restart=0):
     """A torch.Generator seeded from the settings' seed and a purpose, so every epoch's points are
-    reproducible on their own (a resumed run draws exactly the points the killed run would have)."""
-    digest = hashlib.sha256(repr((SETTINGS["seed"],) + parts).encode()).digest()
+    reproducible on their own (a resumed run draws exactly the points the killed run would have).
+    Restart k > 0 (another training from another initialisation) draws its own points."""
+    seed = (SETTINGS["seed"],) if restart == 0 else (SETTINGS["seed"], "restart", restart)
+    digest = hashlib.sha256(repr(seed + parts).encode()).digest()
     return torch.Generator().manual_seed(int.from_bytes(digest[:8], "little"))
 
 
@@ -258,6 +262,106 @@ def report(args, **event):
         print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in event.items()), flush=True)
 
 
+def train_restart(k, args, losses, xd, wd, ckpt_path, identity, finished, resume):
+    """Restart k: Adam over the epochs (checkpointed after each), then the L-BFGS polish.
+    Returns (net, loss history), or (None, None) when --stop-after-epoch stopped it."""
+    torch.manual_seed(int(SETTINGS["seed"]) if k == 0 else
+                      int.from_bytes(hashlib.sha256(repr((SETTINGS["seed"], "init", k)).encode()).digest()[:8], "little"))
+    net = ZubovNet(len(STATES), HIDDEN)
+    opt = torch.optim.Adam(net.parameters(), lr=float(SETTINGS["lr"]))
+    epochs, n_col, batch = int(SETTINGS["epochs"]), int(SETTINGS["collocation"]), int(SETTINGS["batch"])
+    restarts = int(SETTINGS["restarts"])
+    steps_per_epoch = max(1, math.ceil(n_col / batch))
+    total_steps = epochs * steps_per_epoch
+    fixed = SETTINGS["sampling"] == "fixed"
+    fixed_points = uniform_box(n_col, generator("collocation", restart=k)).float() if fixed else None
+    fixed_boundary = boundary_points(n_col, generator("boundary", restart=k)) if fixed else None
+    start_epoch, history = 0, []
+    if resume is not None and int(resume["epoch"]) > 0:
+        net.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        start_epoch, history = int(resume["epoch"]), json.loads(resume["history"])
+
+    db = int(SETTINGS["data_batch"]) or xd.shape[0]
+    bb = int(SETTINGS["boundary_batch"])
+    for epoch in range(start_epoch, epochs):
+        gen = generator("epoch", epoch, restart=k)
+        if fixed_points is not None:
+            order = torch.randperm(n_col, generator=gen)
+            xc_all, xb_all = fixed_points[order], fixed_boundary[torch.randperm(fixed_boundary.shape[0], generator=gen)]
+        else:
+            xc_all, xb_all = uniform_box(n_col, gen).float(), None
+        data_order = torch.randperm(xd.shape[0], generator=gen)
+        sums = [0.0, 0.0, 0.0, 0.0]
+        for j in range(steps_per_epoch):
+            step = epoch * steps_per_epoch + j
+            xc = xc_all[j * batch:(j + 1) * batch]
+            if xb_all is not None:
+                xb = xb_all[(j * bb) % xb_all.shape[0]:][:bb]
+            else:
+                xb = boundary_points(bb, gen)
+            idx = data_order[(j * db) % xd.shape[0]:][:db]
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(step, total_steps)
+            opt.zero_grad(set_to_none=True)
+            loss, parts = losses.total(net, xc, xb, xd[idx], wd[idx])
+            loss.backward()
+            opt.step()
+            for i, v in enumerate((loss,) + parts):
+                sums[i] += float(v.detach())
+        mean = [x / steps_per_epoch for x in sums]
+        history.append(mean)
+        done = k * epochs + epoch + 1  # epochs over all restarts, as the progress bars count them
+        report(args, event="epoch", epoch=done, epochs=restarts * epochs, restart=k, loss=mean[0],
+               residual=mean[1], boundary=mean[2], data=mean[3])
+        atomic_save({"identity": identity, "restart": k, "epoch": epoch + 1, "finished": finished,
+                     "model": net.state_dict(), "optimizer": opt.state_dict(), "history": json.dumps(history)},
+                    ckpt_path, torch.save)
+        if args.stop_after_epoch is not None and done >= args.stop_after_epoch and done < restarts * epochs:
+            print(f"{NAME}: stopped after epoch {done} as asked", file=sys.stderr)
+            return None, None
+
+    lbfgs_steps = int(SETTINGS["lbfgs_steps"])
+    if lbfgs_steps > 0:
+        # Full-batch polish on a fixed sample: L-BFGS converges much further than Adam on this
+        # small, smooth problem once Adam has found the basin.
+        gen = generator("lbfgs", restart=k)
+        xc, xb = uniform_box(int(SETTINGS["lbfgs_points"]), gen).float(), boundary_points(bb * 4, gen)
+        lbfgs = torch.optim.LBFGS(net.parameters(), lr=1, max_iter=lbfgs_steps, history_size=50,
+                                  line_search_fn="strong_wolfe", tolerance_grad=1e-12, tolerance_change=1e-14)
+
+        def closure():
+            lbfgs.zero_grad(set_to_none=True)
+            loss, _ = losses.total(net, xc, xb, xd, wd)
+            loss.backward()
+            return loss
+
+        before = {n: v.clone() for n, v in net.state_dict().items()}
+        lbfgs.step(closure)
+        if not all(torch.isfinite(v).all() for v in net.state_dict().values()):
+            net.load_state_dict(before)  # a failed line search must not destroy the Adam result
+    return net, history
+
+
+def isolated_area_estimate(net, points=90000):
+    """A grid estimate of the region the verifier will certify for W alone, to choose among
+    restarts (seeds differ by several percent of area, more than settings do): the largest level c
+    below every grid value of W where grad W . f >= 0 (away from the origin: W >= score_floor,
+    where the quadratic certificate takes over) and on the box boundary; the area of {W < c}."""
+    per = max(11, int(round(points ** (1.0 / len(STATES)))))
+    axes = [torch.linspace(lo, hi, per, dtype=torch.float64) for lo, hi in zip(LOWER, UPPER)]
+    x = torch.stack([m.reshape(-1) for m in torch.meshgrid(*axes, indexing="ij")], dim=1)
+    with torch.no_grad():
+        w, lie = net.double().value_and_lie_derivative(x, vector_field(x))
+    net.float()
+    lo, hi = torch.tensor(LOWER, dtype=torch.float64), torch.tensor(UPPER, dtype=torch.float64)
+    edge = ((x == lo) | (x == hi)).any(dim=1)
+    bad = (lie >= 0) & (w >= float(SETTINGS["score_floor"]))
+    level = min(float(w[bad].min()) if bool(bad.any()) else math.inf, float(w[edge].min()))
+    volume = float(torch.prod(hi - lo))
+    return {"level": level, "area": volume * float((w < level).double().mean())}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="directory for <subsystem>.pt / .json")
@@ -289,82 +393,31 @@ def main(argv=None):
     report(args, event="data", seconds=time.time() - t0, diverged=int((wd >= 1).sum()), points=int(xd.shape[0]))
     xd, wd, xh, wh = xd.float(), wd.float(), xh.float(), wh.float()
 
-    torch.manual_seed(int(SETTINGS["seed"]))
-    net = ZubovNet(len(STATES), HIDDEN)
     losses = Losses(p)
-    opt = torch.optim.Adam(net.parameters(), lr=float(SETTINGS["lr"]))
-    epochs, n_col, batch = int(SETTINGS["epochs"]), int(SETTINGS["collocation"]), int(SETTINGS["batch"])
-    steps_per_epoch = max(1, math.ceil(n_col / batch))
-    total_steps = epochs * steps_per_epoch
-    fixed_points = uniform_box(n_col, generator("collocation")).float() if SETTINGS["sampling"] == "fixed" else None
-    fixed_boundary = boundary_points(n_col, generator("boundary")) if SETTINGS["sampling"] == "fixed" else None
-    identity = {"hash": HASH, "settings": SETTINGS}
-    start_epoch, history = 0, []
+    restarts, epochs = int(SETTINGS["restarts"]), int(SETTINGS["epochs"])
+    identity = json.dumps({"hash": HASH, "settings": SETTINGS}, sort_keys=True)
+    resume = None
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, weights_only=True)
-        if ck["identity"] == json.dumps(identity, sort_keys=True):
-            net.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
-            start_epoch, history = int(ck["epoch"]), json.loads(ck["history"])
-            report(args, event="resume", epoch=start_epoch)
-
-    db = int(SETTINGS["data_batch"]) or xd.shape[0]
-    bb = int(SETTINGS["boundary_batch"])
-    for epoch in range(start_epoch, epochs):
-        gen = generator("epoch", epoch)
-        if fixed_points is not None:
-            order = torch.randperm(n_col, generator=gen)
-            xc_all, xb_all = fixed_points[order], fixed_boundary[torch.randperm(fixed_boundary.shape[0], generator=gen)]
-        else:
-            xc_all, xb_all = uniform_box(n_col, gen).float(), None
-        data_order = torch.randperm(xd.shape[0], generator=gen)
-        sums = [0.0, 0.0, 0.0, 0.0]
-        for k in range(steps_per_epoch):
-            step = epoch * steps_per_epoch + k
-            xc = xc_all[k * batch:(k + 1) * batch]
-            if xb_all is not None:
-                xb = xb_all[(k * bb) % xb_all.shape[0]:][:bb]
-            else:
-                xb = boundary_points(bb, gen)
-            idx = data_order[(k * db) % xd.shape[0]:][:db]
-            for group in opt.param_groups:
-                group["lr"] = learning_rate(step, total_steps)
-            opt.zero_grad(set_to_none=True)
-            loss, parts = losses.total(net, xc, xb, xd[idx], wd[idx])
-            loss.backward()
-            opt.step()
-            for i, v in enumerate((loss,) + parts):
-                sums[i] += float(v.detach())
-        mean = [s / steps_per_epoch for s in sums]
-        history.append(mean)
-        report(args, event="epoch", epoch=epoch + 1, epochs=epochs, loss=mean[0], residual=mean[1],
-               boundary=mean[2], data=mean[3])
-        atomic_save({"identity": json.dumps(identity, sort_keys=True), "epoch": epoch + 1,
-                     "model": net.state_dict(), "optimizer": opt.state_dict(), "history": json.dumps(history)},
-                    ckpt_path, torch.save)
-        if args.stop_after_epoch is not None and epoch + 1 >= args.stop_after_epoch and epoch + 1 < epochs:
-            print(f"{NAME}: stopped after epoch {epoch + 1} as asked", file=sys.stderr)
-            return 75
-
-    lbfgs_steps = int(SETTINGS["lbfgs_steps"])
-    if lbfgs_steps > 0:
-        # Full-batch polish on a fixed sample: L-BFGS converges much further than Adam on this
-        # small, smooth problem once Adam has found the basin.
-        gen = generator("lbfgs")
-        xc, xb = uniform_box(int(SETTINGS["lbfgs_points"]), gen).float(), boundary_points(bb * 4, gen)
-        lbfgs = torch.optim.LBFGS(net.parameters(), lr=1, max_iter=lbfgs_steps, history_size=50,
-                                  line_search_fn="strong_wolfe", tolerance_grad=1e-12, tolerance_change=1e-14)
-
-        def closure():
-            lbfgs.zero_grad(set_to_none=True)
-            loss, _ = losses.total(net, xc, xb, xd, wd)
-            loss.backward()
-            return loss
-
-        before = {k: v.clone() for k, v in net.state_dict().items()}
-        lbfgs.step(closure)
-        if not all(torch.isfinite(v).all() for v in net.state_dict().values()):
-            net.load_state_dict(before)  # a failed line search must not destroy the Adam result
+        if ck["identity"] == identity:
+            resume = ck
+            report(args, event="resume", epoch=int(ck["restart"]) * epochs + int(ck["epoch"]))
+    finished = list(resume["finished"]) if resume is not None else []
+    for k in range(int(resume["restart"]) if resume is not None else 0, restarts):
+        net, history = train_restart(k, args, losses, xd, wd, ckpt_path, identity, finished,
+                                     resume if resume is not None and int(resume["restart"]) == k else None)
+        if net is None:
+            return 75  # stopped after an epoch as asked (tests)
+        score = isolated_area_estimate(net)
+        finished.append({"model": {n: v.detach().clone() for n, v in net.state_dict().items()},
+                         "history": json.dumps(history), "score": json.dumps(score)})
+        atomic_save({"identity": identity, "restart": k + 1, "epoch": 0, "finished": finished}, ckpt_path, torch.save)
+    # the restart whose estimated isolated certified region is largest (see isolated_area_estimate)
+    scores = [json.loads(r["score"]) for r in finished]
+    chosen = max(range(len(finished)), key=lambda i: scores[i]["area"])
+    net = ZubovNet(len(STATES), HIDDEN)
+    net.load_state_dict(finished[chosen]["model"])
+    history = json.loads(finished[chosen]["history"])
 
     hold_c = uniform_box(int(SETTINGS["holdout_collocation"]), generator("holdout-collocation")).float()
     hold_b = boundary_points(1000, generator("holdout-boundary"))
@@ -382,6 +435,7 @@ def main(argv=None):
                              "keys": list(state)},
             "zubov": {"alpha": ALPHA, "psi": PSI, "c1": losses.c1, "c2": losses.c2, "P": p.tolist()},
             "settings": SETTINGS, "overrides": overrides, "final_losses": final,
+            "restarts": {"chosen": chosen, "estimates": scores},
             "history": {"columns": ["loss", "residual", "boundary", "data"], "epochs": history},
             "seconds": time.time() - started, "cpu_seconds": time.process_time() - cpu_started,
             "versions": {"python": sys.version.split()[0], "torch": torch.__version__, "numpy": np.__version__}}

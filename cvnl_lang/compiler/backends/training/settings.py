@@ -11,7 +11,9 @@ Resolution (the effective settings are written into each script and into its wei
 * ``"fast"`` is this project's default: fresh uniform points every epoch, large batches, Adam with
   a cosine-decaying rate, the residual weighted by 1/(|x|^2 + 0.25) so that it is fitted
   relatively near the origin (where the sign of grad W . f is decided by O(|x|^2) terms), then an
-  L-BFGS polish (1000 iterations on 16,384 points). Its budget keys (collocation, batch, epochs, lr,
+  L-BFGS polish (1500 iterations on 8,192 points); two restarts from independent initialisations,
+  keeping the one whose grid-estimated isolated certified region is larger (on vdp10 the certified
+  area varies by several percent between seeds, more than between the settings tried). Its budget keys (collocation, batch, epochs, lr,
   data) belong to that method, so the model's paper-style budget keys do not apply to it and are
   listed under ``"ignored"``; ``seed`` and anything under ``training.fast`` do apply.
 * Command-line overrides (``--epochs/--collocation/--data``) win over everything: they are for
@@ -37,15 +39,18 @@ _COMMON: dict[str, Any] = {
     "holdout_collocation": 20000,
     "loss_weights": {"residual": "1", "boundary": "1", "data": "1"},
     "residual_origin_weight": "0",  # rho > 0: residual weighted by 1/(|x|^2 + rho) (fast preset)
+    "restarts": 1,               # trainings from independent initialisations; the best is kept
+    "score_floor": "0.05",       # ... by a grid estimate of the certified region, ignoring W below this
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {**_COMMON, "collocation": 300000, "data": 3000, "epochs": 20, "lr": "1e-3", "batch": 32,
               "data_batch": 32, "boundary_batch": 32, "sampling": "fixed", "schedule": "constant",
               "lr_final": "1e-3", "lbfgs_steps": 0, "lbfgs_points": 0},
-    "fast": {**_COMMON, "collocation": 32768, "data": 3000, "epochs": 40, "lr": "3e-3", "batch": 1024,
+    "fast": {**_COMMON, "collocation": 32768, "data": 3000, "epochs": 60, "lr": "3e-3", "batch": 1024,
              "data_batch": 0, "boundary_batch": 256, "sampling": "resample", "schedule": "cosine",
-             "lr_final": "1e-5", "lbfgs_steps": 1000, "lbfgs_points": 16384, "residual_origin_weight": "0.25"},
+             "lr_final": "1e-5", "lbfgs_steps": 1500, "lbfgs_points": 8192, "residual_origin_weight": "0.25",
+             "restarts": 2},
 }
 # data_batch 0 = the whole data set in every step.
 
