@@ -152,6 +152,10 @@ def test_settings_resolution():
     assert fast["preset"] == "fast" and fast["training"]["collocation"] == PRESETS["fast"]["collocation"]
     assert set(fast["ignored"]) == {"collocation", "data", "epochs", "lr", "batch"}
     assert resolve(NEURAL_2x30, overrides={"epochs": 1})["training"]["epochs"] == 1
+    # restarts: 2 in the fast preset, 1 in the paper's; a model's `restarts` applies to both
+    assert fast["training"]["restarts"] == 2 and paper["training"]["restarts"] == 1
+    three = {**NEURAL_2x30, "training": {**NEURAL_2x30["training"], "restarts": 3}}
+    assert resolve(three)["training"]["restarts"] == 3 and "restarts" not in resolve(three)["ignored"]
     for bad, code in [({"preset": "slow"}, "E316"), ({"activation": "relu"}, "E313"),
                       ({"hidden": [0]}, "E312"), ({"training": {"colocation": 5}}, "E311"),
                       ({"zubov": {"psi": "W**2"}}, "E314")]:

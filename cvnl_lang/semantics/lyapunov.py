@@ -29,7 +29,7 @@ PRESETS = {
     "fast": {"hidden": [30, 30], "activation": "tanh", "alpha": "0.1", "psi": "alpha * (1 + W) * norm2(x)",
              "training": {"collocation": 20000, "data": 500, "epochs": 5, "lr": "1e-3", "batch": 64, "seed": 0}},
 }
-TRAINING_INTS = {"collocation": 1, "data": 0, "epochs": 1, "batch": 1, "seed": 0}
+TRAINING_INTS = {"collocation": 1, "data": 0, "epochs": 1, "batch": 1, "seed": 0, "restarts": 1}
 TRAINING_NUMBERS = ("lr", "horizon", "data_weight")
 
 

@@ -15,7 +15,7 @@ Resolution (the effective settings are written into each script and into its wei
   keeping the one whose grid-estimated isolated certified region is larger (on vdp10 the certified
   area varies by several percent between seeds, more than between the settings tried). Its budget keys (collocation, batch, epochs, lr,
   data) belong to that method, so the model's paper-style budget keys do not apply to it and are
-  listed under ``"ignored"``; ``seed`` and anything under ``training.fast`` do apply.
+  listed under ``"ignored"``; ``seed``, ``restarts`` and anything under ``training.fast`` do apply.
 * Command-line overrides (``--epochs/--collocation/--data``) win over everything: they are for
   smoke runs and change the job's identity for skip-by-hash.
 """
@@ -79,7 +79,7 @@ def resolve(settings: dict[str, Any], span: Span | None = None, *, preset: str |
         if key not in eff:
             raise _err("E311", f"unknown training setting {key!r}", span,
                        hint="known: " + ", ".join(sorted(eff)))
-        if name == "fast" and key != "seed":
+        if name == "fast" and key not in ("seed", "restarts"):
             ignored.append(key)
             continue
         eff[key] = value
