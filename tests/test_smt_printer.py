@@ -173,4 +173,4 @@ def test_fast_float_literals_equal_the_exact_fraction_expansion():
     values += [struct.unpack("<d", struct.pack("<Q", rng.getrandbits(64)))[0] for _ in range(3000)]
     values += [rng.gauss(0, 1) for _ in range(3000)]
     for x in (v for v in values if math.isfinite(v)):
-        assert float_literal(x + 0.0) == exact(x) == real_literal(x), x
+        assert float_literal(x) == exact(x) == real_literal(x), x

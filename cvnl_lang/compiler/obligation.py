@@ -16,6 +16,7 @@ into ``define-fun`` macros; the built-in verifier evaluates the MLP and its grad
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from typing import Any
@@ -57,6 +58,16 @@ class NeuralFunction:
     def gradient(self) -> list[sp.Expr]:
         v = self.applied()
         return [sp.Derivative(v, x) for x in self.inputs]
+
+    def digest(self) -> str:
+        """A hex digest of the network's contents (activation, layer shapes, exact weights), not
+        its name: equal networks under other names share it (caches and twins key on it)."""
+        h = hashlib.sha256(str(self.activation).encode())
+        for W, b in self.layers:
+            h.update(repr((np.shape(W), np.shape(b))).encode())
+            h.update(np.ascontiguousarray(W, dtype="<f8").tobytes())
+            h.update(np.ascontiguousarray(b, dtype="<f8").tobytes())
+        return h.hexdigest()
 
     def to_json(self) -> dict:
         return {"activation": self.activation,

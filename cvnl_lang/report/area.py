@@ -31,11 +31,7 @@ def _content_key(cand, sub, shape) -> str:
     h.update(repr([(str(s), st.lo, st.hi) for s, st in zip(cand.symbols, sub.states)]).encode())
     h.update(repr(tuple(shape)).encode())
     for name, fn in sorted(cand.functions.items()):
-        h.update(name.encode())
-        h.update(str(fn.activation).encode())
-        for W, b in fn.layers:
-            h.update(np.ascontiguousarray(W, dtype="<f8").tobytes())
-            h.update(np.ascontiguousarray(b, dtype="<f8").tobytes())
+        h.update(f"{name}:{fn.digest()}".encode())
     return h.hexdigest()
 
 
@@ -116,10 +112,13 @@ def _insert(key: str, grid: _Grid) -> None:
             _cached_bytes -= old.nbytes
 
 
-def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread:
+def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread | None:
     """Compute the grids of [(candidate, subsystem)] in a background thread at the lowest CPU
     priority (Linux: per thread), so they fill the cores the verifier leaves idle and are ready
-    when the report measures areas. Grids depend on the candidate only, never on levels."""
+    when the report measures areas. Grids depend on the candidate only, never on levels. Nothing
+    is started when they would take more than half the cache (they would evict each other)."""
+    if not items or len(items) * 4 * int(np.prod(shape)) > CACHE_BYTES // 2:  # float32 values
+        return None
     def work():
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)

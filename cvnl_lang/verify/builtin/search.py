@@ -12,7 +12,6 @@ from cvnl_lang.compiler.obligation import Obligation
 
 from .certificate import make_certificate
 from .evaluator import Evaluator
-from .rounding import F64
 
 
 # candidate witnesses per sup batch evaluated rigorously, after a plain-float screen of all of them
@@ -25,9 +24,9 @@ MIN_BATCH = 1024
 MAX_SPLIT_DEPTH = 4
 
 
-def _split_to_batch(ev: Evaluator, lo: torch.Tensor, hi: torch.Tensor, depth: int = MAX_SPLIT_DEPTH):
+def _split_to_batch(ev: Evaluator, lo: torch.Tensor, hi: torch.Tensor):
     lo, hi = ev.split(lo, hi)
-    for _ in range(depth - 1):
+    for _ in range(MAX_SPLIT_DEPTH - 1):
         if lo.shape[0] * 2 > MIN_BATCH:
             break
         lo, hi = ev.split(lo, hi)
@@ -134,7 +133,7 @@ def _prove_separable(ob: Obligation, split, opt: VerifierOptions, t0: float) -> 
         tol /= 100.0
 
 
-def pending_small(stack: list, lo: torch.Tensor) -> bool:
+def _few_pending(stack: list, lo: torch.Tensor) -> bool:
     """Few boxes left to process: the next batch would be mostly fixed cost."""
     return sum(x.shape[0] for x in stack) + 2 * lo.shape[0] < MIN_BATCH
 
@@ -190,7 +189,7 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
                                   counterexample_value=float(gv[0][k]))
             if ((hi - lo) < opt.min_width).all(1).any():
                 return result("UNKNOWN", reason=f"minimum box width {opt.min_width} reached undecided")
-            lo, hi = _split_to_batch(ev, lo, hi) if pending_small(stack_lo, lo) else ev.split(lo, hi)
+            lo, hi = _split_to_batch(ev, lo, hi) if _few_pending(stack_lo, lo) else ev.split(lo, hi)
             stack_lo.append(lo), stack_hi.append(hi)
         pending = sum(x.shape[0] for x in stack_lo)
     return result("PROVED")

@@ -19,8 +19,8 @@ from cvnl_lang.verify.pipeline.ledger import Ledger
 from cvnl_lang.verify.pipeline.numeric import NumericVerifier
 from cvnl_lang.verify.pipeline.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
 from cvnl_lang.verify.pipeline.queries import box_of, query
-from cvnl_lang.compiler.obligation import Constraint
-import sympy as sp
+from cvnl_lang.compiler.obligation import Constraint, Obligation
+from cvnl_lang.verify.pipeline.twins import canonical_key
 
 SCALE_STEP = Fraction(1, 128)
 # estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
@@ -104,8 +104,6 @@ def _twins_last(ctx, names: list[str], kinds: list[str]) -> list[str]:
     """``names`` with every subsystem identical to an earlier one (same dynamics, box and
     candidates up to names) moved to the end: its queries are then renamed answers of its twin's
     (ledger twins), instead of waiting, side by side, for the twin's to finish."""
-    from cvnl_lang.compiler.obligation import Constraint, Obligation
-    from cvnl_lang.verify.pipeline.twins import canonical_key
     first, later, seen = [], [], set()
     for n in names:
         d = ctx.der.subsystems[n]
@@ -113,7 +111,7 @@ def _twins_last(ctx, names: list[str], kinds: list[str]) -> list[str]:
         exprs = list(d.f) + [c.V for c in cands]
         functions = {name: fn for c in cands for name, fn in c.functions.items()}
         sig = canonical_key(Obligation(f"subsystem.{n}", "box", tuple(d.symbols), box_of(ctx.ir, n, d.symbols),
-                                       tuple(Constraint(e) for e in exprs), sp.Integer(0), None,
+                                       tuple(Constraint(e) for e in exprs), 0, None,
                                        functions=functions))
         (later if sig is not None and sig in seen else first).append(n)
         seen.add(sig)
@@ -173,7 +171,6 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
     re-decides only the queries whose content it changed."""
     t0 = time.perf_counter()
     est = ChainEstimator(ctx, kind)
-    names = list(iso_outer)
     again = reused_levels((previous or {}).get("levels"), iso_outer)
     if again is not None:
         res = chain_mod.chain(ctx, kind, again, target, guide=est, fail_fast=bool(previous.get("fail_fast")))

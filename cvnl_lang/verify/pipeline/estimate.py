@@ -21,12 +21,12 @@ GRID_SIDE = 161
 # grids kept for reuse, least recently used dropped first: memory stays bounded however many
 # subsystems the network has (a 161 x 161 grid of a neural subsystem with its couplings: ~2 MB)
 CACHE_BYTES = 384 * 2 ** 20
+CONTRACTION_MARGIN = 2e-3
 
 
 def _nbytes(item) -> int:
     X, vals = item
     return X.nbytes + sum(np.asarray(v).nbytes for v in vals)
-CONTRACTION_MARGIN = 2e-3
 
 
 class _SubsystemModel:

@@ -40,10 +40,10 @@ def mlp_value_grad(layers, X: np.ndarray, activation: str = "tanh", need_grad: b
         raise ValueError(f"unsupported activation {activation!r}")
 
     def t(a):
-        return torch.from_numpy(np.asarray(a, dtype=np.float64)).to(dtype)
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64)).to(dtype)
 
     with torch.no_grad():
-        h, acts = t(np.ascontiguousarray(X, dtype=np.float64)), []
+        h, acts = t(X), []
         for W, b in layers[:-1]:
             h = torch.tanh(torch.addmm(t(b), h, t(W).T))
             acts.append(h)

@@ -151,10 +151,7 @@ def _better(ctx, kind, uni, best):
 
 def _prefetch_areas(ir, candidates: dict, kinds: list[str]) -> None:
     """Start computing the learned candidates' area grids (the report's largest cost) in the
-    background, where they fit the grid cache: they then fill cores the verifier leaves idle."""
+    background: they then fill cores the verifier leaves idle."""
     from cvnl_lang.report import area
-    items = [(candidates[k][s.name], s) for k in kinds if k != "quadratic" for s in ir.subsystems
-             if s.name in candidates[k]]
-    per_grid = 4 * area.DEFAULT_GRID[0] * area.DEFAULT_GRID[1]  # float32 values
-    if items and len(items) * per_grid <= area.CACHE_BYTES // 2:
-        area.prefetch(items)
+    area.prefetch([(candidates[k][s.name], s) for k in kinds if k != "quadratic" for s in ir.subsystems
+                   if s.name in candidates[k]])

@@ -16,20 +16,10 @@ import json
 import threading
 from pathlib import Path
 
-import numpy as np
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.obligation import Obligation
-
-
-def _network_digest(fn) -> str:
-    h = hashlib.sha256(str(fn.activation).encode())
-    for W, b in fn.layers:
-        h.update(repr(np.shape(W)).encode())
-        h.update(np.ascontiguousarray(W, dtype="<f8").tobytes())
-        h.update(np.ascontiguousarray(b, dtype="<f8").tobytes())
-    return h.hexdigest()[:16]
 
 
 def canonical_key(ob: Obligation) -> str | None:
@@ -41,7 +31,7 @@ def canonical_key(ob: Obligation) -> str | None:
     for name, fn in ob.functions.items():
         if any(x not in pos for x in fn.inputs):
             return None
-        nets[name] = sp.Function("_N" + _network_digest(fn))
+        nets[name] = sp.Function("_N" + fn.digest()[:16])
 
     def canon(e):
         e = sp.sympify(e).xreplace(pos)

@@ -9,18 +9,16 @@ Weights print as the exact decimal of their float64 value; exact zero weights ar
 """
 from __future__ import annotations
 
-import hashlib
-
 from cvnl_lang.compiler.backends.smtlib.numerals import float_literal
 from cvnl_lang.compiler.backends.smtlib.printer import Printer, grad_macro, symbol_name
 
 
 def _lin(terms: list[tuple[float, str]], bias: float | None) -> str:
-    parts = [] if bias is None or bias == 0.0 else [float_literal((float(bias)))]
+    parts = [] if bias is None or bias == 0.0 else [float_literal(float(bias))]
     for w, t in terms:
         if w == 0.0:
             continue
-        parts.append(t if w == 1.0 else f"(* {float_literal((float(w)))} {t})")
+        parts.append(t if w == 1.0 else f"(* {float_literal(float(w))} {t})")
     if not parts:
         return "0.0"
     return parts[0] if len(parts) == 1 else "(+ " + " ".join(parts) + ")"
@@ -34,12 +32,7 @@ _MEMO_LIMIT = 256
 
 
 def _memo_key(nf, printer: Printer, with_gradient: bool) -> tuple:
-    digest = hashlib.sha256()
-    for W, b in nf.layers:
-        digest.update(repr((W.shape, b.shape)).encode())
-        digest.update(W.astype("<f8").tobytes())
-        digest.update(b.astype("<f8").tobytes())
-    return (nf.name, nf.activation, len(nf.inputs), digest.hexdigest(), printer.dialect.name, with_gradient)
+    return (nf.name, len(nf.inputs), nf.digest(), printer.dialect.name, with_gradient)
 
 
 def neural_macros(nf, printer: Printer, with_gradient: bool = True) -> list[str]:
@@ -87,7 +80,7 @@ def _neural_macros(nf, printer: Printer, with_gradient: bool) -> list[str]:
     if not hidden:  # a linear V: constant gradient
         for m in range(n_in):
             out.append(f"(define-fun {symbol_name(grad_macro(name, m))} ({params}) Real "
-                       f"{float_literal((float(W_out[0, m])))})")
+                       f"{float_literal(float(W_out[0, m]))})")
         return out
     for k, (W, _) in enumerate(hidden, start=1):
         for i in range(W.shape[0]):
@@ -95,7 +88,7 @@ def _neural_macros(nf, printer: Printer, with_gradient: bool) -> list[str]:
             sech2 = f"(- 1.0 (* {hi} {hi}))"
             for m in range(n_in):
                 if k == 1:
-                    inner = float_literal((float(W[i, m])))
+                    inner = float_literal(float(W[i, m]))
                 else:
                     inner = _lin([(float(W[i, j]), call(d(k - 1, j, m))) for j in range(W.shape[1])], None)
                 out.append(f"(define-fun {d(k, i, m)} ({params}) Real (* {sech2} {inner}))")

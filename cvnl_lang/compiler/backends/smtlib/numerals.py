@@ -36,15 +36,19 @@ def terminating_decimal(q: Fraction) -> str | None:
     return digits[:-k] + "." + digits[-k:]
 
 
-@lru_cache(maxsize=1 << 16)
 def float_literal(x: float) -> str:
+    return _float_literal(float(x) + 0.0)  # + 0.0: -0.0 prints as 0.0, as Fraction(-0.0) does
+
+
+@lru_cache(maxsize=1 << 16)
+def _float_literal(x: float) -> str:
     """real_literal of a finite float64, fast: Decimal(float) is the exact binary value, and its
     fixed-point text is the terminating decimal expansion (networks print thousands of weights,
     each several times; tests check the agreement with the Fraction path)."""
     if not math.isfinite(x):
         raise ValueError(f"not a finite float: {x!r}")
     if x < 0:
-        return f"(- {float_literal(-x)})"
+        return f"(- {_float_literal(-x)})"
     text = format(Decimal(x), "f")
     if "." not in text:
         return text + ".0"
@@ -55,7 +59,7 @@ def float_literal(x: float) -> str:
 def real_literal(q: Fraction | int | float) -> str:
     """An exact SMT-LIB Real term for q."""
     if isinstance(q, float):
-        return float_literal(q + 0.0)  # + 0.0: -0.0 prints as 0.0, as Fraction(-0.0) does
+        return float_literal(q)
     q = Fraction(q)
     if q < 0:
         return f"(- {real_literal(-q)})"

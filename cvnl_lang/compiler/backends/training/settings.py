@@ -13,8 +13,8 @@ Resolution (the effective settings are written into each script and into its wei
   relatively near the origin (where the sign of grad W . f is decided by O(|x|^2) terms), then an
   L-BFGS polish (1500 iterations on 8,192 points); two restarts from independent initialisations,
   keeping the one whose grid-estimated isolated certified region is larger (on vdp10 the certified
-  area varies by several percent between seeds, more than between the settings tried). Its budget keys (collocation, batch, epochs, lr,
-  data) belong to that method, so the model's paper-style budget keys do not apply to it and are
+  area varies by several percent between seeds, more than between the settings tried). Its budget
+  keys (collocation, batch, epochs, lr, data) belong to that method, so the model's paper-style budget keys do not apply to it and are
   listed under ``"ignored"``; ``seed``, ``restarts`` and anything under ``training.fast`` do apply.
 * Command-line overrides (``--epochs/--collocation/--data``) win over everything: they are for
   smoke runs and change the job's identity for skip-by-hash.
