@@ -60,7 +60,7 @@ def test_standalone_one_epoch_and_weights_only_load(tmp_path):
         h = np.tanh(h @ w.T + b)
     ours = (h @ layers[-1][0].T + layers[-1][1])[0, 0]
     assert np.isfinite(ours)
-    assert not (tmp_path / "w" / ".ckpt" / "S5.ckpt.pt").exists()  # removed once finished
+    assert not list((tmp_path / "w" / ".ckpt").iterdir())  # the restarts' checkpoints go once finished
     assert list((tmp_path / "w" / ".cache").glob("S5-train-*.npz"))  # data cached by hash
 
 
@@ -70,7 +70,7 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
     straight = _run(script, tmp_path / "a", "--epochs", "3")
     assert straight.returncode == 0, straight.stderr
     killed = _run(script, tmp_path / "b", "--epochs", "3", "--stop-after-epoch", "2")
-    assert killed.returncode == 75 and (tmp_path / "b" / ".ckpt" / "S1.ckpt.pt").exists()
+    assert killed.returncode == 75 and (tmp_path / "b" / ".ckpt" / "S1.r0.ckpt.pt").exists()
     assert not (tmp_path / "b" / "S1.pt").exists()
     resumed = _run(script, tmp_path / "b", "--epochs", "3")
     assert resumed.returncode == 0, resumed.stderr
@@ -95,6 +95,25 @@ def test_killed_run_resumes_to_the_same_weights(tmp_path):
     assert killed.returncode == 75
     other = _run(script, tmp_path / "c", "--epochs", "2")
     assert "resume" not in [e["event"] for e in _events(other)]
+
+
+def test_parallel_restarts_give_the_same_weights(tmp_path):
+    jobs = emit_training_scripts(vdp10_tiny(), tmp_path)
+    script = next(j for j in jobs if j.name == "S1").script
+    one = _run(script, tmp_path / "one", "--epochs", "2")
+    two = _run(script, tmp_path / "two", "--epochs", "2", "--workers", "2")
+    assert one.returncode == 0 and two.returncode == 0, two.stderr
+    a = torch.load(tmp_path / "one" / "S1.pt", weights_only=True)
+    b = torch.load(tmp_path / "two" / "S1.pt", weights_only=True)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    meta_one = json.loads((tmp_path / "one" / "S1.json").read_text())
+    meta_two = json.loads((tmp_path / "two" / "S1.json").read_text())
+    assert meta_one["restarts"] == meta_two["restarts"] and meta_two["workers"] == 2
+    # every epoch of both restarts is reported, counted over all restarts, in whatever order they finish
+    epochs = [e for e in _events(two) if e["event"] == "epoch"]
+    assert sorted(e["restart"] for e in epochs) == [0, 0, 1, 1]
+    assert sorted(e["epoch"] for e in epochs) == [1, 2, 3, 4] and all(e["epochs"] == 4 for e in epochs)
+    assert not list((tmp_path / "two" / ".ckpt").iterdir())
 
 
 def test_script_refuses_a_non_equilibrium_origin(tmp_path):

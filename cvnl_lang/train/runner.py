@@ -110,8 +110,8 @@ def _report_line(job: TrainingJob, line: str, progress: _Progress, log) -> None:
     progress.update(job, event)
 
 
-def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> tuple[int, str]:
-    cmd = _job_command(job, weights_dir)
+def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, workers: int = 1) -> tuple[int, str]:
+    cmd = _job_command(job, weights_dir, workers)
     env = dict(os.environ, **THREAD_ENV)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     stderr_chunks: list[str] = []
@@ -129,9 +129,15 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log) -> t
     return rc, "".join(stderr_chunks)
 
 
-def _job_command(job: TrainingJob, weights_dir: Path) -> list[str]:
+def _job_command(job: TrainingJob, weights_dir: Path, workers: int = 1) -> list[str]:
     return [sys.executable, str(job.script), "--out", str(weights_dir), "--progress", "jsonl",
-            "--cache", str(weights_dir / ".cache")]
+            "--cache", str(weights_dir / ".cache"), "--workers", str(workers)]
+
+
+def workers_per_script(jobs: int, scripts: int) -> int:
+    """Processes each script may use for its restarts: the cores left over when there are fewer
+    scripts than jobs (one subsystem trains its restarts side by side; the weights are the same)."""
+    return max(1, int(jobs) // max(1, scripts))
 
 
 def _run_on_cluster(todo, weights_dir: Path, progress: _Progress, log, executor) -> list[tuple[int, str]]:
@@ -171,8 +177,9 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
         if executor is not None and todo:
             results = list(zip(todo, _run_on_cluster(todo, weights_dir, bars, events, executor)))
         else:
+            workers = workers_per_script(jobs, len(todo))
             with ThreadPoolExecutor(max_workers=max(1, int(jobs))) as pool:
-                results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events), todo)))
+                results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events, workers), todo)))
         for job, (rc, err) in results:
             if rc != 0 or not job_is_current(job, weights_dir):
                 bars.update(job, {"event": "failed"})

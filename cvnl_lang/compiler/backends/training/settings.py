@@ -11,11 +11,16 @@ Resolution (the effective settings are written into each script and into its wei
 * ``"fast"`` is this project's default: fresh uniform points every epoch, large batches, Adam with
   a cosine-decaying rate, the residual weighted by 1/(|x|^2 + 0.25) so that it is fitted
   relatively near the origin (where the sign of grad W . f is decided by O(|x|^2) terms), then an
-  L-BFGS polish (1500 iterations on 8,192 points); two restarts from independent initialisations,
-  keeping the one whose grid-estimated isolated certified region is larger (on vdp10 the certified
-  area varies by several percent between seeds, more than between the settings tried). Its budget
-  keys (collocation, batch, epochs, lr, data) belong to that method, so the model's paper-style budget keys do not apply to it and are
-  listed under ``"ignored"``; ``seed``, ``restarts`` and anything under ``training.fast`` do apply.
+  L-BFGS polish (1500 iterations on 8,192 points). A one-sided hinge on the decrease,
+  grad W . f <= -0.8 Psi (1 - W) (which the exact solution meets), is added to the residual: the
+  certificate fails where a fitting error flips the sign of grad W . f near the region's boundary,
+  and on vdp10 the hinge raised the certified area of the weakest subsystems by 0.4-0.5. Two
+  restarts from independent initialisations (run side by side with ``--workers 2``); the one whose
+  grid-estimated isolated certified region is larger is kept (on vdp10 the certified area varies
+  by several percent between seeds, more than between the settings tried). Its budget keys
+  (collocation, batch, epochs, lr, data) belong to that method, so the model's paper-style budget
+  keys do not apply to it and are listed under ``"ignored"``; ``seed``, ``restarts`` and anything
+  under ``training.fast`` do apply.
 * Command-line overrides (``--epochs/--collocation/--data``) win over everything: they are for
   smoke runs and change the job's identity for skip-by-hash.
 """
@@ -41,6 +46,8 @@ _COMMON: dict[str, Any] = {
     "residual_origin_weight": "0",  # rho > 0: residual weighted by 1/(|x|^2 + rho) (fast preset)
     "restarts": 1,               # trainings from independent initialisations; the best is kept
     "score_floor": "0.05",       # ... by a grid estimate of the certified region, ignoring W below this
+    "hinge_weight": "0",         # > 0: penalise grad W . f > -kappa Psi (1 - W) (fast preset)
+    "hinge_kappa": "0.8",
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -50,7 +57,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "fast": {**_COMMON, "collocation": 32768, "data": 3000, "epochs": 60, "lr": "3e-3", "batch": 1024,
              "data_batch": 0, "boundary_batch": 256, "sampling": "resample", "schedule": "cosine",
              "lr_final": "1e-5", "lbfgs_steps": 1500, "lbfgs_points": 8192, "residual_origin_weight": "0.25",
-             "restarts": 2},
+             "restarts": 2, "hinge_weight": "30"},
 }
 # data_batch 0 = the whole data set in every step.
 
