@@ -15,6 +15,8 @@ import flint
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang.compiler.directional import split_directional
+
 arb = flint.arb
 PREC = 106
 NAN = arb.nan()
@@ -168,7 +170,11 @@ class BoxEvaluator:
         if e is sp.E:
             return self.const(arb(1).exp())
         if isinstance(e, (sp.Add, sp.Mul)):
-            items = [self.eval(a) for a in e.args]
+            if isinstance(e, sp.Add):
+                groups, rest = split_directional(e)
+                items = [self._directional(app, coefs) for app, coefs in groups] + [self.eval(a) for a in rest]
+            else:
+                items = [self.eval(a) for a in e.args]
             X, f = items[0]
             for Y, g in items[1:]:
                 if isinstance(e, sp.Add):
@@ -249,6 +255,28 @@ class BoxEvaluator:
             raise ValueError(f"unsupported power with symbolic exponent: {e}")
         X = phi(Xb) if _finite(Xb) else NAN
         return X, self.f_unary(fb, Xb, phi, dphi)
+
+    def _directional(self, app: AppliedUndef, coefs: list) -> tuple[arb, Form]:
+        """sum_k t_k dF/dx_k: the ball is the intersection of the forward push (mlp.mlp_dir_forms)
+        and the sum of the partials times t; the form is the one with the smaller range."""
+        from .mlp import mlp_dir_forms
+        st = self._mlp(app)
+        ts = [self.eval(t) for t in coefs]
+        Xf, ff = mlp_dir_forms(self, self.functions[type(app).__name__], st, ts)
+        Xs, fs = None, None
+        for (Xg, fg), (Xt, ft) in zip(st["grad"], ts):
+            X, f = imul(Xg, Xt), self.f_mul(fg, Xg, ft, Xt)
+            X = self.meet(X, f)
+            Xs, fs = (X, f) if Xs is None else (self.meet(Xs + X, self.f_add(fs, f)), self.f_add(fs, f))
+        best = ff if self.frange(ff).rad() < self.frange(fs).rad() else fs
+        if not _finite(Xf):
+            return Xs, best
+        if not _finite(Xs):
+            return Xf, best
+        try:
+            return Xf.intersection(Xs), best
+        except ValueError:   # disjoint: impossible mathematically; keep one enclosure then
+            return Xs, best
 
     def _mlp(self, app: AppliedUndef) -> dict:
         key = app

@@ -1,4 +1,5 @@
-"""Affine forms of a tanh MLP's value and gradient in arb (forward pass, then backward pass).
+"""Affine forms of a tanh MLP's value and gradient in arb (forward pass, then backward pass), and
+of a directional derivative grad V . t pushed forward through the layers.
 
 Hidden layers z_k = W_k a_{k-1} + b_k, a_k = tanh(z_k), s_k = sech^2(z_k); V = W_L a + b_L;
 grad = W_0^T (s_0 * W_1^T (s_1 * ... W_L^T)). Each quantity has a ball X and a form, exactly as
@@ -94,7 +95,21 @@ def mlp_forms(ev, nf, inputs) -> dict:
             f = ev.f_mul(fs, Xs, fq, Xq)
             d.append((ev.meet(imul(Xs, Xq), f), f))
     grad = _linear(ev, P["WT"][0], None, d)
-    return {"V": V, "grad": grad}
+    return {"V": V, "grad": grad, "s": ss}
+
+
+def mlp_dir_forms(ev, nf, state, ts):
+    """(ball, form) of grad V . t pushed forward: u_0 = t, u_k = s_k * (W_k u_(k-1)), W_L u_L;
+    ``state`` is mlp_forms' result for the same box, ts the direction's (ball, form) pairs."""
+    P = _prepared(nf)
+    u = ts
+    for k, (W, _b) in enumerate(P["hidden"]):
+        w = _linear(ev, W, None, u)
+        u = []
+        for (Xs, fs), (Xw, fw) in zip(state["s"][k], w):
+            f = ev.f_mul(fs, Xs, fw, Xw)
+            u.append((ev.meet(imul(Xs, Xw), f), f))
+    return _linear(ev, P["WL"], None, u)[0]
 
 
 def _transpose(W):

@@ -211,7 +211,42 @@ def a_mlp(layers, x: Aff, st: dict, h) -> dict:
         Xq = intersect(st["q"][k] if st else None, a_range(q, hv))
         d = a_mul(out["s"][k], q, out["Xs"][k], Xq, hv)
     grad = a_linear(hidden[0][0].T.contiguous(), None, d, hv)
-    return {"V": V, "grad": grad}
+    return {"V": V, "grad": grad, "s": out["s"], "Xs": out["Xs"]}
+
+
+def a_push_forward(layers, state: dict, t: Aff, h) -> Aff:
+    """grad V . t as the direction pushed forward: u_0 = t, u_k = s_k * (W_k u_(k-1)), W_L u_L
+    (``state``: a_mlp's result for the same boxes; t: c [B, n], g [B, n, n], r [B, n])."""
+    hv = h.unsqueeze(1)
+    u = t
+    for k, (W, _b) in enumerate(layers[:-1]):
+        w = a_linear(W, None, u, hv)
+        u = a_mul(state["s"][k], w, state["Xs"][k], a_range(w, hv), hv)
+    return _pick(a_linear(layers[-1][0], None, u, hv), 0)
+
+
+def a_partials_dot(state: dict, t: Aff, Xt, Xgrad, h) -> Aff:
+    """grad V . t as the sum of the partials' forms times t's (Xt, Xgrad: their enclosures)."""
+    acc = None
+    for k in range(t.c.shape[1]):
+        term = a_mul(_pick(state["grad"], k), _pick(t, k), (Xgrad[0][:, k], Xgrad[1][:, k]),
+                     (Xt[0][:, k], Xt[1][:, k]), h)
+        acc = term if acc is None else a_add(acc, term, h)
+    return acc
+
+
+def a_mlp_dir(layers, state: dict, t: Aff, Xt, Xgrad, h) -> tuple[Aff, tuple]:
+    """Form and enclosure of grad V . t: both forms above are valid; the enclosure is the
+    intersection of their ranges and the form passed on is, per box, the one of smaller range.
+    (The push forward is much tighter on small boxes: the partials of a trained net vary strongly
+    and together, and their separate remainders add up, while their combination along f varies
+    little; on large boxes the partials' sum can be the tighter one.)"""
+    fwd, acc = a_push_forward(layers, state, t, h), a_partials_dot(state, t, Xt, Xgrad, h)
+    rf, ra = a_range(fwd, h), a_range(acc, h)
+    use_fwd = (rf[1] - rf[0]) < (ra[1] - ra[0])
+    form = Aff(torch.where(use_fwd, fwd.c, acc.c), torch.where(use_fwd.unsqueeze(-1), fwd.g, acc.g),
+               torch.where(use_fwd, fwd.r, acc.r))
+    return form, intersect(rf, ra)
 
 
 def _pick(a: Aff, k: int) -> Aff:
@@ -268,6 +303,18 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
         elif op == "mlp_out":
             stt = mstates[A[0]]
             f = _pick(stt["V"], 0) if nd.data == 0 else _pick(stt["grad"], nd.data - 1)
+        elif op == "mlp_dir":
+            stt = mstates[A[0]]
+            dirs = A[1:]
+            t = Aff(torch.stack([forms[j].c for j in dirs], 1), torch.stack([forms[j].g for j in dirs], 1),
+                    torch.stack([forms[j].r for j in dirs], 1))
+            Xt = (torch.stack([X[j][0] for j in dirs], 1), torch.stack([X[j][1] for j in dirs], 1))
+            ist = istates.get(A[0])
+            Xg = intersect(ist["grad"] if ist else None, a_range(stt["grad"], h.unsqueeze(1)))
+            f, Xd = a_mlp_dir(weights[A[0]], stt, t, Xt, Xg, h)
+            forms.append(f)
+            X.append(intersect(intersect(ivals[i], Xd), a_range(f, h)))
+            continue
         else:
             raise ValueError(op)
         forms.append(f)

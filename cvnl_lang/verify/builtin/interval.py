@@ -178,6 +178,26 @@ def i_mlp(nf_weights, x):
     return st
 
 
+def i_mlp_dir(nf_weights, st, t):
+    """Enclosure of grad V . t from the mlp state ``st`` of the same boxes and the direction
+    enclosures t = (lo [B, n], hi [B, n]): the tighter (per box) of the forward push
+    t -> s_k * (W_k t) through the layers and the sum of the partials' enclosures times t."""
+    hidden, (WL, _bL) = nf_weights[:-1], nf_weights[-1]
+    u = t
+    for k, (W, _b) in enumerate(hidden):
+        u = i_mul(st["s"][k], i_linear(W, None, u))
+    fwd = i_linear(WL, None, u)
+    fwd = (fwd[0][:, 0], fwd[1][:, 0])
+    g = st["grad"]
+    acc = None
+    for k in range(t[0].shape[1]):
+        term = i_mul((g[0][:, k], g[1][:, k]), (t[0][:, k], t[1][:, k]))
+        acc = term if acc is None else i_add(acc, term)
+    lo, hi = torch.maximum(fwd[0], acc[0]), torch.minimum(fwd[1], acc[1])
+    bad = lo > hi  # impossible mathematically (both enclose the same value); keep one then
+    return torch.where(bad, acc[0], lo), torch.where(bad, acc[1], hi)
+
+
 UNARY_I = {"neg": i_neg, "inv": i_inv, "sqrt": i_sqrt, "exp": i_exp, "log": i_log, "sin": i_sin,
            "cos": i_cos, "tan": i_tan, "tanh": i_tanh, "abs": i_abs}
 
@@ -212,6 +232,9 @@ def eval_intervals(prog: Program, weights, lo: torch.Tensor, hi: torch.Tensor):
                 v = (st["V"][0][:, 0], st["V"][1][:, 0])
             else:
                 v = (st["grad"][0][:, nd.data - 1], st["grad"][1][:, nd.data - 1])
+        elif op == "mlp_dir":
+            t = (torch.stack([vals[j][0] for j in nd.args[1:]], 1), torch.stack([vals[j][1] for j in nd.args[1:]], 1))
+            v = i_mlp_dir(weights[nd.args[0]], states[nd.args[0]], t)
         else:
             raise ValueError(f"unknown op {op}")
         vals.append(v)

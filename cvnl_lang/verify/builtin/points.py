@@ -52,6 +52,9 @@ def point_estimates(prog, weights, pts: torch.Tensor) -> list[torch.Tensor]:
         elif op == "mlp_out":
             value, grad = mlps[nd.args[0]]
             v = value if nd.data == 0 else grad[:, nd.data - 1]
+        elif op == "mlp_dir":
+            _value, grad = mlps[nd.args[0]]
+            v = (grad * torch.stack([vals[j] for j in nd.args[1:]], 1)).sum(1)
         else:
             raise ValueError(f"unknown op {op}")
         vals.append(v)

@@ -3,7 +3,9 @@
 The program is what the torch evaluators run on batches of boxes. Nodes are appended in
 topological order; identical sympy subexpressions (sympy hash-conses them) map to one node, and
 every application of a neural function ``V_S1(x1, x2)`` -- value and all partial derivatives --
-shares one ``mlp`` node, so a box pays for one forward/backward pass per network.
+shares one ``mlp`` node, so a box pays for one forward/backward pass per network. A sum
+``t_1 dV/dx_1 + ... + t_n dV/dx_n`` (a Lie derivative) becomes one ``mlp_dir`` node: the directional
+derivative along (t_1, ..., t_n), which the evaluators push forward through the network.
 
 Constants become exact enclosures: a Rational like 1/10 enters as [down(0.1), up(0.1)], the two
 float64 neighbours around the exact value (a float64-representable constant is a point).
@@ -20,6 +22,7 @@ from typing import Any
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang.compiler.directional import split_directional
 from cvnl_lang.compiler.obligation import NeuralFunction
 
 UNARY = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.exp: "exp", sp.log: "log",
@@ -32,8 +35,8 @@ class UnsupportedExpression(ValueError):
 
 @dataclass(frozen=True)
 class Node:
-    op: str                 # const var add neg mul powi inv sqrt exp log sin cos tan tanh abs mlp mlp_out
-    args: tuple[int, ...]   # indices of earlier nodes
+    op: str                 # const var add neg mul powi inv sqrt exp log sin cos tan tanh abs mlp mlp_out mlp_dir
+    args: tuple[int, ...]   # indices of earlier nodes; mlp_dir: (mlp node, t_1, ..., t_n)
     data: Any = None        # const: (lo, hi); var: index; powi: n; mlp: NeuralFunction; mlp_out: k
 
 
@@ -115,7 +118,11 @@ class _Builder:
             v = math.pi if e is sp.pi else math.e
             return self.add("const", (), (math.nextafter(v, -math.inf), math.nextafter(v, math.inf)))
         if isinstance(e, sp.Add):
-            return self.fold("add", [self.build(a) for a in e.args])
+            groups, rest = split_directional(e)
+            # grad F . t as one directional derivative through the network (see directional.py)
+            terms = [self.add("mlp_dir", (self._mlp(app),) + tuple(self.build(t) for t in coefs))
+                     for app, coefs in groups]
+            return self.fold("add", terms + [self.build(a) for a in rest])
         if isinstance(e, sp.Mul):
             coeff, rest = e.as_coeff_Mul()
             if coeff == -1:
