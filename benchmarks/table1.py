@@ -4,7 +4,7 @@ For every configuration: train (or reuse) the neural candidates, run the pipelin
 levels, the paper-style uniform scale, the total certified area and the wall time of every step.
 Ends with one JSON line of those figures.
 
-    python benchmarks/table1.py [--configs d3:2x30,d4:2x30] [--weights-root DIR] [--jobs 2]
+    python benchmarks/table1.py [--configs d3:2x30,d4:2x30] [--weights-root DIR] [--jobs 2] [--no-train]
 
 Weights are trained once per architecture into WEIGHTS_ROOT/<arch>/ (the subsystems of the two
 densities are the same, so both densities share them); training time is reported separately and
@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/table1")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--search", default="both")
+    ap.add_argument("--no-train", action="store_true",
+                    help="verify with the nets already in WEIGHTS_ROOT's run_<arch>/weights, whatever their hash "
+                         "(e.g. trained by an earlier template whose training code was the same)")
     args = ap.parse_args(argv)
 
     import torch
@@ -54,7 +57,11 @@ def main(argv=None) -> int:
         density, arch = cfg.split(":")
         ir = with_arch(load_model(f"examples/vdp10/vdp10_{density}.net"), ARCHS[arch])
         wdir = Path(args.weights_root) / arch
-        if arch not in trained:
+        if args.no_train:
+            wdir = wdir.parent / f"run_{arch}" / "weights"
+            if not wdir.is_dir():
+                ap.error(f"--no-train: {wdir} does not exist")
+        elif arch not in trained:
             t = time.perf_counter()
             train_all(ir, wdir.parent / f"run_{arch}", jobs=args.jobs, progress=False)
             src = wdir.parent / f"run_{arch}" / "weights"

@@ -27,13 +27,14 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash b3900746c5c9837a692f2dfafcae001812ad728fb219347c3e88b4949732c0c5.
+Content hash 89b7be3db1d1a06d605a39db9a3d52217059bb67ba13023630798e9b403f8af3.
 """
 import argparse
 import hashlib
 import json
 import math
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -41,7 +42,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "b3900746c5c9837a692f2dfafcae001812ad728fb219347c3e88b4949732c0c5"
+HASH = "89b7be3db1d1a06d605a39db9a3d52217059bb67ba13023630798e9b403f8af3"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -402,6 +403,8 @@ def run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch):
     import multiprocessing
     import queue as queue_module
     mp = multiprocessing.get_context("spawn")  # fork is unsafe once torch has started
+    # a terminated run (cvnlc train on Ctrl-C) stops its workers too: SIGTERM unwinds to `finally`
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     events = mp.Queue()
     procs = [mp.Process(target=restart_worker, args=(dict(SETTINGS), todo[i::workers], ckpt_dir, cache_dir,
                                                       identity, events), daemon=True) for i in range(workers)]
