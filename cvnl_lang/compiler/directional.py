@@ -14,10 +14,15 @@ from sympy.core.function import AppliedUndef
 
 
 def _derivative_factor(term: sp.Expr):
-    """(application, variable, coefficient) when ``term`` is coefficient * dF/dx for one
-    first-order partial derivative of a function application F with distinct symbol arguments
-    (the coefficient free of that derivative); else None."""
-    factors = term.args if isinstance(term, sp.Mul) else (term,)
+    """(application, variable, coefficient) when ``term`` is coefficient * dF/dx with exactly one
+    factor a first-order partial derivative of a function application F with distinct symbol
+    arguments; else None."""
+    if isinstance(term, sp.Derivative):
+        factors = (term,)
+    elif isinstance(term, sp.Mul):
+        factors = term.args
+    else:
+        return None
     found = [i for i, f in enumerate(factors) if isinstance(f, sp.Derivative)]
     if len(found) != 1:
         return None
@@ -30,10 +35,8 @@ def _derivative_factor(term: sp.Expr):
     if wrt not in app.args:
         return None
     rest = factors[:found[0]] + factors[found[0] + 1:]
-    coefficient = sp.Mul(*rest) if rest else sp.Integer(1)
-    if coefficient.has(sp.Derivative):
-        return None
-    return app, wrt, coefficient
+    # (a coefficient may itself hold derivatives: the identity sum_k t_k dF/dx_k holds for any t)
+    return app, wrt, sp.Mul(*rest) if rest else sp.Integer(1)
 
 
 def split_directional(e: sp.Add) -> tuple[list[tuple[AppliedUndef, list[sp.Expr]]], list[sp.Expr]]:
@@ -43,6 +46,9 @@ def split_directional(e: sp.Add) -> tuple[list[tuple[AppliedUndef, list[sp.Expr]
     t_k the summed coefficients of the k-th argument's derivative (0 where absent); only functions
     whose derivatives appear along two or more arguments form a group (one partial gains nothing).
     ``rest`` holds every other term. ``sum(groups) + sum(rest) == e`` exactly."""
+    if not any(isinstance(t, sp.Derivative) or (isinstance(t, sp.Mul) and any(isinstance(f, sp.Derivative) for f in t.args))
+               for t in e.args):
+        return [], list(e.args)   # the common case, kept cheap: no derivative terms at all
     by_app: dict = {}
     order: list = []
     rest: list[sp.Expr] = []

@@ -13,6 +13,7 @@ from fractions import Fraction
 
 import numpy as np
 import sympy as sp
+import torch
 
 from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.verify.pipeline.numeric import _Compiled
@@ -59,7 +60,8 @@ class _SubsystemModel:
         axes = [np.linspace(lo, hi, self.side) if hi > lo else np.array([lo]) for lo, hi in bbox]
         mesh = np.meshgrid(*axes, indexing="ij")
         X = np.stack([m.ravel() for m in mesh], axis=1)
-        vals = self.compiled.evaluate(X)
+        # networks in float32: twice as fast, and an estimate only steers the certified searches
+        vals = self.compiled.evaluate(X, mlp_dtype=torch.float32)
         return X, vals + [local_variation(vals[0], tuple(len(a) for a in axes))]
 
     def bbox_of(self, X, mask, bbox) -> np.ndarray:
