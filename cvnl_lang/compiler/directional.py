@@ -46,9 +46,6 @@ def split_directional(e: sp.Add) -> tuple[list[tuple[AppliedUndef, list[sp.Expr]
     t_k the summed coefficients of the k-th argument's derivative (0 where absent); only functions
     whose derivatives appear along two or more arguments form a group (one partial gains nothing).
     ``rest`` holds every other term. ``sum(groups) + sum(rest) == e`` exactly."""
-    if not any(isinstance(t, sp.Derivative) or (isinstance(t, sp.Mul) and any(isinstance(f, sp.Derivative) for f in t.args))
-               for t in e.args):
-        return [], list(e.args)   # the common case, kept cheap: no derivative terms at all
     by_app: dict = {}
     order: list = []
     rest: list[sp.Expr] = []

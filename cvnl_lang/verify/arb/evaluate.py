@@ -265,9 +265,13 @@ class BoxEvaluator:
         Xf, ff = mlp_dir_forms(self, self.functions[type(app).__name__], st, ts)
         Xs, fs = None, None
         for (Xg, fg), (Xt, ft) in zip(st["grad"], ts):
-            X, f = imul(Xg, Xt), self.f_mul(fg, Xg, ft, Xt)
-            X = self.meet(X, f)
-            Xs, fs = (X, f) if Xs is None else (self.meet(Xs + X, self.f_add(fs, f)), self.f_add(fs, f))
+            f = self.f_mul(fg, Xg, ft, Xt)
+            X = self.meet(imul(Xg, Xt), f)
+            if Xs is None:
+                Xs, fs = X, f
+            else:
+                fs = self.f_add(fs, f)
+                Xs = self.meet(Xs + X, fs)
         best = ff if self.frange(ff).rad() < self.frange(fs).rad() else fs
         if not _finite(Xf):
             return Xs, best

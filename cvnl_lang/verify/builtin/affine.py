@@ -313,7 +313,7 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
             Xg = intersect(ist["grad"] if ist else None, a_range(stt["grad"], h.unsqueeze(1)))
             f, Xd = a_mlp_dir(weights[A[0]], stt, t, Xt, Xg, h)
             forms.append(f)
-            X.append(intersect(intersect(ivals[i], Xd), a_range(f, h)))
+            X.append(intersect(ivals[i], Xd))  # Xd already lies in the range of f
             continue
         else:
             raise ValueError(op)

@@ -180,7 +180,7 @@ def i_mlp(nf_weights, x):
 
 def i_mlp_dir(nf_weights, st, t):
     """Enclosure of grad V . t from the mlp state ``st`` of the same boxes and the direction
-    enclosures t = (lo [B, n], hi [B, n]): the tighter (per box) of the forward push
+    enclosures t = (lo [B, n], hi [B, n]): the intersection of the forward push
     t -> s_k * (W_k t) through the layers and the sum of the partials' enclosures times t."""
     hidden, (WL, _bL) = nf_weights[:-1], nf_weights[-1]
     u = t
