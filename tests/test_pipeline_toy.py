@@ -82,7 +82,7 @@ def test_recheck_passes_on_the_certificate_and_fails_when_tampered(toy_run, tmp_
                   and o.get("certificate_file"))
     path = run / target["certificate_file"]
     entry = json.loads(path.read_text())
-    assert entry["certificate"]["format"] == "cvnl.bnb/1"
+    assert entry["certificate"]["format"] == "cvnl.bnb/2"
     entry["certificate"]["bound"] = str(Fraction(entry["certificate"]["bound"]) / 2 - 1)  # a tighter, false claim
     path.write_text(json.dumps(entry))
     assert main(["recheck", str(run)]) == 2

@@ -14,6 +14,7 @@ from cvnl_lang.cli import main as cvnlc
 from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation, recheck_certificate, serialize_obligation
 from cvnl_lang.verify.arb.bundle import write_bundle
+from cvnl_lang.verify.bnb_format import decode_array, encode_array, leaf_boxes, leaf_tests
 from cvnl_lang.verify.builtin import prove, sup
 from test_verifier_helpers import box_of, obligation, random_mlp
 
@@ -49,33 +50,65 @@ def test_recheck_passes_on_genuine_certificates(case, request):
     ob, cert = request.getfixturevalue(case)
     ok, details = recheck_certificate(ob, cert)
     assert ok, details["failures"]
-    assert details["leaves"] == len(cert["leaves"])
+    assert details["leaves"] == len(leaf_boxes(cert))
     # through JSON and the serialised obligation, as `cvnlc recheck` does
     ob2 = deserialize_obligation(json.loads(json.dumps(serialize_obligation(ob))))
     assert recheck_certificate(ob2, json.loads(json.dumps(cert)))[0]
 
 
+def test_packed_arrays_round_trip_exactly():
+    rng = np.random.default_rng(3)
+    boxes = rng.standard_normal((500, 4)) * 10.0 ** rng.integers(-300, 300, (500, 4))
+    boxes[0, 0], boxes[1, 1] = np.nextafter(0.0, 1.0), -0.0
+    tests = rng.integers(0, 7, 500)
+    back = decode_array(json.loads(json.dumps(encode_array(boxes))))
+    assert back.dtype == np.float64 and back.tobytes() == boxes.tobytes()  # bit for bit, signed zero included
+    assert (decode_array(encode_array(tests)) == tests).all()
+    with pytest.raises(ValueError):
+        decode_array({**encode_array(tests), "shape": [501]})
+    with pytest.raises(ValueError):
+        decode_array({**encode_array(tests), "dtype": "|O"})
+
+
+def test_recheck_reads_format_1_certificates(neural_case):
+    """Answer caches written before the packed format (nested JSON lists) still re-check."""
+    ob, cert = neural_case
+    old = {**cert, "format": "cvnl.bnb/1", "leaves": leaf_boxes(cert).tolist(), "tests": leaf_tests(cert).tolist()}
+    assert recheck_certificate(ob, json.loads(json.dumps(old)))[0]
+    bad = copy.deepcopy(old)
+    bad["leaves"][0][1] += 0.25
+    assert not recheck_certificate(ob, bad)[0]
+
 def _tamper(cert, how):
     c = copy.deepcopy(cert)
-    goal_leaves = [k for k, t in enumerate(c["tests"]) if t == 0]
+    leaves, tests = leaf_boxes(c).copy(), leaf_tests(c).copy()
+    goal_leaves = np.flatnonzero(tests == 0)
     if how == "drop_leaf":
-        del c["leaves"][0], c["tests"][0]
+        leaves, tests = leaves[1:], tests[1:]
     elif how == "widen_leaf":
-        c["leaves"][goal_leaves[0]][1] += 0.25
+        leaves[goal_leaves[0], 1] += 0.25
     elif how == "lower_bound":
         b = F(c["bound"])
         c["bound"] = f"{(b - 1).numerator}/{(b - 1).denominator}"
     elif how == "relabel_test":
-        c["tests"][goal_leaves[-1]] = 1
+        tests[goal_leaves[-1]] = 1
     elif how == "shrink_root":
         c["root"][0][0] += 0.5
     elif how == "foreign_leaves":   # leaves of some other tree: the replay must stop quickly
-        c["leaves"] = [[0.1 * k, 0.1 * k + 1e-9, 0.0, 1e-9] for k in range(len(c["leaves"]))]
+        k = np.arange(len(leaves), dtype=np.float64)
+        leaves = np.stack([0.1 * k, 0.1 * k + 1e-9, 0 * k, 0 * k + 1e-9], axis=1)
+    elif how == "corrupt_data":     # packed bytes that do not inflate
+        c["leaves"]["data"] = c["leaves"]["data"][:40] + "AAAA" + c["leaves"]["data"][44:]
+        return c
+    elif how == "wrong_shape":      # rows of three numbers for a 2-D box
+        leaves = leaves.reshape(-1)[: 3 * (leaves.size // 3)].reshape(-1, 3)
+        tests = tests[: leaves.shape[0]]
+    c["leaves"], c["tests"] = encode_array(leaves), encode_array(tests)
     return c
 
 
 @pytest.mark.parametrize("how", ["drop_leaf", "widen_leaf", "lower_bound", "relabel_test", "shrink_root",
-                                 "foreign_leaves"])
+                                 "foreign_leaves", "corrupt_data", "wrong_shape"])
 def test_recheck_fails_on_tampered_certificate(neural_case, how):
     ob, cert = neural_case
     bad = _tamper(cert, how)

@@ -12,6 +12,7 @@ import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.verify.arb import recheck_certificate
+from cvnl_lang.verify.bnb_format import leaf_tests
 from cvnl_lang.verify.builtin import VerifierOptions, inf_level_violating, min_on_box_boundary, prove, sup
 from test_verifier_helpers import box_of, confirm_counterexample, obligation, random_mlp
 
@@ -75,7 +76,7 @@ def test_domain_violation_is_never_proved():
 def test_empty_region():
     ob = obligation(x, (x, y), B11, F(-100), (Constraint(x ** 2 + y ** 2, hi=F(-1)),))
     r = prove(ob)
-    assert r.status == "PROVED" and set(r.certificate["tests"]) == {1}
+    assert r.status == "PROVED" and set(leaf_tests(r.certificate).tolist()) == {1}
     assert recheck_certificate(ob, r.certificate)[0]
     s = sup(obligation(x, (x, y), B11, None, (Constraint(x ** 2 + y ** 2, hi=F(-1)),)), 1e-3)
     assert s.empty and s.witness is None

@@ -26,10 +26,19 @@ _cached_bytes = 0
 
 
 def _content_key(cand, sub, shape) -> str:
+    """Equal for twins (subsystems equal up to names, vdp10's S4/S9 and S5/S6): their grids are
+    the same numbers, computed once."""
+    from cvnl_lang.verify.pipeline.twins import canonical_key
+    box = {s: (st.lo, st.hi) for s, st in zip(cand.symbols, sub.states)}  # the digest uses their text
+    canon = canonical_key(Obligation("area", "box", tuple(cand.symbols), box, (), cand.V, None,
+                                     functions=cand.functions))
     h = hashlib.sha256()
+    h.update(repr(tuple(shape)).encode())
+    if canon is not None:
+        h.update(canon.encode())
+        return h.hexdigest()
     h.update(str(cand.V).encode())
     h.update(repr([(str(s), st.lo, st.hi) for s, st in zip(cand.symbols, sub.states)]).encode())
-    h.update(repr(tuple(shape)).encode())
     for name, fn in sorted(cand.functions.items()):
         h.update(f"{name}:{fn.digest()}".encode())
     return h.hexdigest()

@@ -20,6 +20,7 @@ import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.verify.bnb_format import leaf_tests
 
 from .serialize import expr_from_json, parse_frac
 
@@ -78,7 +79,7 @@ def recheck_product(ob: Obligation, cert: dict, recheck) -> tuple[bool, dict]:
     bound = parse_frac(cert.get("bound"))
     if bound is None:
         empty = any(fc["sup_certificate"] is not None and fc["sup_certificate"].get("bound") is None
-                    and all(t > 0 for t in fc["sup_certificate"]["tests"]) for fc in factors)
+                    and bool((leaf_tests(fc["sup_certificate"]) > 0).all()) for fc in factors)
         if not empty:
             fail.append("empty-region claim without an all-region factor certificate")
     else:

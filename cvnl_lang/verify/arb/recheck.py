@@ -1,4 +1,4 @@
-"""Independent re-check of a ``cvnl.bnb/1`` certificate with arb ball arithmetic.
+"""Independent re-check of a ``cvnl.bnb`` certificate with arb ball arithmetic.
 
 Checks, sharing no evaluation code with the torch verifier:
   1. the certificate belongs to the obligation (id, variable order) and its root box contains the
@@ -19,6 +19,7 @@ from fractions import Fraction
 import flint
 
 from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.verify.bnb_format import READABLE_FORMATS, leaf_boxes, leaf_tests
 
 from .evaluate import BoxEvaluator, _q
 from .serialize import parse_frac
@@ -130,7 +131,7 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
                 fail.append("certificate does not belong to this obligation")
                 return False, details
             return recheck_product(ob, certificate, lambda o, c: recheck_certificate(o, c, max_failures, jobs))
-        if certificate.get("format") != "cvnl.bnb/1":
+        if certificate.get("format") not in READABLE_FORMATS:
             fail.append("unknown certificate format")
             return False, details
         if certificate.get("obligation") != ob.id or certificate.get("variables") != names:
@@ -144,10 +145,16 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
         bound = parse_frac(certificate.get("bound"))
         if ob.bound is not None and bound is not None and bound > Fraction(ob.bound):
             fail.append("certificate bound exceeds the obligation's bound")
-        leaves_raw, tests = certificate["leaves"], certificate["tests"]
-        if len(leaves_raw) != len(tests):
+        leaf_array, test_array = leaf_boxes(certificate), leaf_tests(certificate)
+        if leaf_array.size == 0:  # a format-1 empty list has no second axis
+            leaf_array = leaf_array.reshape(0, 2 * len(names))
+        if leaf_array.ndim != 2 or leaf_array.shape[1] != 2 * len(names) or test_array.ndim != 1:
+            fail.append("leaves or tests have the wrong shape")
+            return False, details
+        if leaf_array.shape[0] != test_array.shape[0]:
             fail.append("leaves and tests differ in length")
             return False, details
+        leaves_raw, tests = leaf_array.tolist(), test_array.tolist()
         leaves = {tuple(float(x) for x in box): int(t) for box, t in zip(leaves_raw, tests)}
         if len(leaves) != len(leaves_raw):
             fail.append("duplicate leaves")

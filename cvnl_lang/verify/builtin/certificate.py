@@ -1,25 +1,17 @@
-"""Certificates of the built-in verifier (format ``cvnl.bnb/1``).
-
-A certificate says: the root box (float64, containing the obligation's exact box) is covered by
-the leaf boxes obtained by repeated bisection (rule ``split``: the longest edge normalised by the
-root widths, first index on ties, at the float midpoint (lo + hi) * 0.5), and each leaf is closed
-by its test: 0 = "goal" (goal's upper enclosure <= bound), k >= 1 = "region" (the enclosure of
-region constraint k-1 misses its interval). ``bound`` is an exact rational string "p/q"; null
-means every leaf is a region leaf (the region is empty). Floats are JSON numbers that round-trip
-exactly (Python's repr).
-"""
+"""Certificates of the built-in verifier: the leaves and tests of a finished search, packed in
+the format that ``cvnl_lang.verify.bnb_format`` describes."""
 from __future__ import annotations
 
 from fractions import Fraction
 
 import torch
 
-FORMAT = "cvnl.bnb/1"
-SPLIT_RULE = "longest-normalised-edge/midpoint"
+from cvnl_lang.verify.bnb_format import (FORMAT, READABLE_FORMATS, SPLIT_RULE, decode_array,  # noqa: F401
+                                         encode_array, leaf_boxes, leaf_count, leaf_tests)
 
 
 def make_certificate(ev, lo: torch.Tensor, hi: torch.Tensor, tests: torch.Tensor, bound: Fraction | None) -> dict:
-    boxes = torch.stack([lo, hi], dim=2).reshape(lo.shape[0], -1).tolist()
+    boxes = torch.stack([lo, hi], dim=2).reshape(lo.shape[0], 2 * lo.shape[1]).numpy()
     return {
         "format": FORMAT,
         "obligation": ev.ob.id,
@@ -27,6 +19,6 @@ def make_certificate(ev, lo: torch.Tensor, hi: torch.Tensor, tests: torch.Tensor
         "root": [[float(a), float(b)] for a, b in zip(ev.root_lo.tolist(), ev.root_hi.tolist())],
         "split": SPLIT_RULE,
         "bound": None if bound is None else f"{bound.numerator}/{bound.denominator}",
-        "leaves": boxes,            # each [lo_1, hi_1, lo_2, hi_2, ...]
-        "tests": [int(t) for t in tests.tolist()],
+        "leaves": encode_array(boxes),
+        "tests": encode_array(tests.numpy()),
     }

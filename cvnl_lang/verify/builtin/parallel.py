@@ -6,14 +6,30 @@ from concurrent.futures import ProcessPoolExecutor
 from .search import VerifierOptions, prove, sup
 
 
+def _oblog(ob, t0, res):
+    import os, time
+    f = os.environ.get("CVNL_OBLOG")
+    if f:
+        with open(f, "a") as fh:
+            fh.write(f"{ob.id}\t{ob.kind}\t{time.process_time() - t0:.3f}\t{getattr(res, 'boxes_processed', '')}\n")
+
+
 def _prove_one(args):
+    import time
     ob, options = args
-    return prove(ob, options)
+    t0 = time.process_time()
+    r = prove(ob, options)
+    _oblog(ob, t0, r)
+    return r
 
 
 def _sup_one(args):
+    import time
     ob, tol, options = args
-    return sup(ob, tol, options)
+    t0 = time.process_time()
+    r = sup(ob, tol, options)
+    _oblog(ob, t0, r)
+    return r
 
 
 def prove_many(obs, jobs: int = 1, options: VerifierOptions | None = None):

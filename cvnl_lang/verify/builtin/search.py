@@ -10,7 +10,7 @@ import torch
 
 from cvnl_lang.compiler.obligation import Obligation
 
-from .certificate import make_certificate
+from .certificate import leaf_count, make_certificate
 from .evaluator import Evaluator
 
 
@@ -75,8 +75,8 @@ class SupResult:
         """Leaf boxes in the certificate (0 without one; product certificates count their factors')."""
         c = self.certificate or {}
         if "leaves" in c:
-            return len(c["leaves"])
-        return sum(len((f.get(k) or {}).get("leaves", [])) for f in c.get("factors", [])
+            return leaf_count(c)
+        return sum(leaf_count(f.get(k) or {}) for f in c.get("factors", [])
                    for k in ("sup_certificate", "inf_certificate"))
 
 

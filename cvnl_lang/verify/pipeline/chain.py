@@ -27,8 +27,10 @@ REACH_REL_TOL = 1e-3
 GUIDE_ROOM = Fraction(1, 25)   # guided band proofs start this fraction of the band above the estimate
 GUIDE_BOXES = 200_000          # and give up early (then the sup query decides): a box budget, not a
                                # wall-clock limit, so the certificate does not depend on machine load
-REPORT_GAIN_TOL = 1e-4         # the reach gains g_ij are reported, not used (reach_direct decides):
-                               # certified upper bounds to this tolerance, not the local gains' 1e-5
+REPORT_GAIN_TOL = 1e-3         # the reach gains g_ij of a chain closed by reach_direct are reported,
+                               # not used (no ineq5 file rests on them): certified upper bounds within
+                               # this of the sup (the certificate lists each one's lower bound too);
+                               # 1e-4 cost a third more of the pipeline's gain time (d3 2x30: +2.7 s)
 FAIL_FAST_BUDGET_DIVISOR = 8   # optional (fail-fast) attempts get an eighth of that budget
 
 

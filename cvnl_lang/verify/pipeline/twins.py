@@ -6,7 +6,7 @@ leaf boxes of a branch-and-bound certificate are positional, every leaf test is 
 floating-point computation on the same numbers, and the renamed certificate is the twin's own
 obligation's certificate (``cvnlc recheck`` re-checks it as such).
 
-Only single-certificate answers (format cvnl.bnb/1 with its own leaves) are shared; product
+Only single-certificate answers (format cvnl.bnb with its own leaves) are shared; product
 certificates of separable obligations name sub-expressions and are decided normally.
 """
 from __future__ import annotations
@@ -53,8 +53,7 @@ def canonical_key(ob: Obligation) -> str | None:
 
 
 def shareable(certificate) -> bool:
-    return isinstance(certificate, dict) and isinstance(certificate.get("leaves"), list) \
-        and "factors" not in certificate
+    return isinstance(certificate, dict) and "leaves" in certificate and "factors" not in certificate
 
 
 def renamed_certificate(certificate: dict, ob: Obligation) -> dict:
