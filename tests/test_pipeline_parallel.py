@@ -15,14 +15,19 @@ def _core(out):
     return cert["result"], cert["region"], steps, answers
 
 
-def test_two_jobs_give_the_one_job_certificate(tmp_path):
+def test_two_jobs_give_the_one_job_certificate(tmp_path, monkeypatch):
     one, two = tmp_path / "one", tmp_path / "two"
     assert main(["verify", "examples/toy/toy2.net", "-o", str(one), "--no-plots", "--jobs", "1"]) == 0
+    log = tmp_path / "costs.tsv"
+    monkeypatch.setenv("CVNL_OBLIGATION_LOG", str(log))  # the workers' per-obligation cost log
     assert main(["verify", "examples/toy/toy2.net", "-o", str(two), "--no-plots", "--jobs", "2"]) == 0
     a, b = _core(one), _core(two)
     assert a[0] == b[0] == "certified"
     assert a == b
     assert len(a[3]) > 10
+    rows = [line.split("\t") for line in log.read_text().splitlines()]
+    assert rows and all(len(r) == 4 and float(r[2]) >= 0 for r in rows)
+    assert {r[0] for r in rows} & {o[0] for o in b[3]}  # batches went to the workers, each line names its obligation
 
 
 def test_threads_keep_each_subsystems_recorded_answers(tmp_path):

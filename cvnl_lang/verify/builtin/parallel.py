@@ -1,35 +1,40 @@
 """Parallel verification across obligations with a process pool (one torch thread each)."""
 from __future__ import annotations
 
+import os
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 from .search import VerifierOptions, prove, sup
 
 
-def _oblog(ob, t0, res):
-    import os, time
-    f = os.environ.get("CVNL_OBLOG")
-    if f:
-        with open(f, "a") as fh:
-            fh.write(f"{ob.id}\t{ob.kind}\t{time.process_time() - t0:.3f}\t{getattr(res, 'boxes_processed', '')}\n")
+# Profiling: with CVNL_OBLIGATION_LOG=FILE every worker appends one tab-separated line per decided
+# obligation (id, kind, CPU seconds in the worker, boxes processed). The ledger's per-entry times are
+# batch wall times shared out; this is what each obligation cost.
+OBLIGATION_LOG = "CVNL_OBLIGATION_LOG"
+
+
+def _log_cost(ob, cpu0: float, res) -> None:
+    path = os.environ.get(OBLIGATION_LOG)
+    if path:
+        with open(path, "a") as fh:
+            fh.write(f"{ob.id}\t{ob.kind}\t{time.process_time() - cpu0:.3f}\t{getattr(res, 'boxes_processed', '')}\n")
 
 
 def _prove_one(args):
-    import time
     ob, options = args
-    t0 = time.process_time()
-    r = prove(ob, options)
-    _oblog(ob, t0, r)
-    return r
+    cpu0 = time.process_time()
+    res = prove(ob, options)
+    _log_cost(ob, cpu0, res)
+    return res
 
 
 def _sup_one(args):
-    import time
     ob, tol, options = args
-    t0 = time.process_time()
-    r = sup(ob, tol, options)
-    _oblog(ob, t0, r)
-    return r
+    cpu0 = time.process_time()
+    res = sup(ob, tol, options)
+    _log_cost(ob, cpu0, res)
+    return res
 
 
 def prove_many(obs, jobs: int = 1, options: VerifierOptions | None = None):
