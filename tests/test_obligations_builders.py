@@ -111,6 +111,13 @@ def test_nonempty_witness_above_min_V(vdp):
     assert mlp_forward(nf, np.array([[float(p) for p in pt]]))[0] <= vmin + 0.01
     with pytest.raises(ValueError):
         O.nonempty(ir, der, n, vmin - 1.0)
+    # the batched search picks what a point-by-point scan of the grid (0 first on each axis) picks
+    axes = [[0.0] + [round(float(v), 6) for v in np.linspace(-2.5, 2.5, 41)],
+            [0.0] + [round(float(v), 6) for v in np.linspace(-5.5, 5.5, 41)]]
+    scan = min(((mlp_forward(nf, np.array([[a, b]]))[0], k) for k, (a, b) in
+                enumerate((a, b) for a in axes[0] for b in axes[1])))
+    first = [(a, b) for a in axes[0] for b in axes[1]][scan[1]]
+    assert [float(p) for p in pt] == list(first)
 
 
 def test_gain_reach_reach_direct(vdp):

@@ -206,6 +206,15 @@ def _witness_point(ir: SystemIR, cand: Candidate, c: Fraction, grid: int = 41) -
     axes = [np.linspace(float(Fraction(s.lo)), float(Fraction(s.hi)), grid) for s in states]
     axes = [np.concatenate([[0.0], a]) if float(Fraction(s.lo)) <= 0 <= float(Fraction(s.hi)) else a
             for a, s in zip(axes, states)]
+    if cand.kind == "neural":  # all grid points in one batch (point by point took 0.15 s per witness)
+        from cvnl_lang.compiler.passes.candidates import mlp_forward
+        short = [np.array([round(float(v), 6) for v in a]) for a in axes]  # the points' short decimals
+        X = np.stack([m.ravel() for m in np.meshgrid(*short, indexing="ij")], axis=1)  # product order
+        values = mlp_forward(next(iter(cand.functions.values())), X)
+        k = int(np.argmin(values))  # the first minimum, as the loop below picks it
+        if not values[k] <= float(c):
+            return None
+        return [Fraction(repr(float(v))) for v in X[k]]
     best, best_v = None, None
     for p in itertools.product(*axes):
         pt = [Fraction(repr(round(float(v), 6))) for v in p]
