@@ -54,3 +54,28 @@ def test_threads_keep_each_subsystems_recorded_answers(tmp_path):
         assert all(e.meta.get("subsystem") == name for e in lv.entries), name
     assert len(outer.entries) == sum(len(lv.entries) for lv in iso["quadratic"].values())
     assert [e.id for e in ledger.entries] == [e.id for lv in iso["quadratic"].values() for e in lv.entries]
+
+
+def test_a_recording_closes_its_own_recorder_when_an_enclosing_one_holds_the_same_answers():
+    """A thread's first recording holds exactly what the thread's own recorder holds when it closes:
+    closing it must not close the enclosing one (which would then miss later answers while the
+    closed one kept collecting them: a step resting on answers it never used)."""
+    from fractions import Fraction
+
+    import sympy as sp
+
+    from cvnl_lang.compiler.obligation import Obligation
+    from cvnl_lang.verify.pipeline.ledger import Ledger
+    from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+    x = sp.Symbol("S1.x1", real=True)
+
+    def query(k):
+        return Obligation(f"q{k}", "box", (x,), {x: (Fraction(-1), Fraction(1))}, (), x * k, None)
+    ledger = Ledger(BuiltinVerifier(30.0))
+    with ledger.recording() as outer:
+        with ledger.recording() as inner:
+            first = ledger.sup(query(1))
+        assert outer.entries == inner.entries == [first]
+        second = ledger.sup(query(2))
+    assert inner.entries == [first]
+    assert outer.entries == [first, second]

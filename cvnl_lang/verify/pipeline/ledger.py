@@ -166,7 +166,10 @@ class Ledger:
                 return self
 
             def __exit__(self, *exc):
-                ledger._recorders.remove(self.entries)
+                # by identity: list.remove compares by equality, and an enclosing recorder holding
+                # the same entries so far (a thread's first recording) would be closed instead
+                stack = ledger._recorders
+                del stack[next(i for i, r in enumerate(stack) if r is self.entries)]
                 return False
         return _Rec()
 
