@@ -28,7 +28,10 @@ ESTIMATE_MARGIN = Fraction(1, 50)
 # per-subsystem search (water-filling on robust estimates): the couplings may use at most
 # (1 - ROBUST) of a subsystem's own decrease; factors start no lower than BASE_FLOOR x the uniform
 # scale and rise by steps from RAISE_FIRST down to RAISE_LAST, within MAX_EVALUATIONS estimates
-ROBUST = 0.05
+# ROBUST 0.02 rather than 0.05: on Table I's six configurations the per-subsystem areas rose by
+# 1.0-1.7 on five (-0.5 on d4 3x10), pipeline times within 2 s; 0 (no margin) was worse on d3 2x30
+# (the certified chain needed a second iteration: 76.9 in 63 s against 77.8 in 57 s)
+ROBUST = 0.02
 # uniform search: after a certified scale, try this many grid steps above it
 UNIFORM_CLIMB = 1
 BASE_FLOOR = Fraction(3, 4)
