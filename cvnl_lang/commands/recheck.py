@@ -16,7 +16,8 @@ HELP = "re-check a certificate independently (arb ball arithmetic)"
 def add_arguments(parser) -> None:
     parser.add_argument("cert", help="a verification output directory, its certificate.json, or a cvnl.recheck/1 bundle")
     parser.add_argument("--json", action="store_true", help="print the per-obligation details as JSON")
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes for the leaf checks (default 1)")
+    parser.add_argument("--jobs", type=int, default=None,
+                        help="worker processes for the leaf checks (default: one per CPU core)")
 
 
 def _fail(msg: str):
@@ -35,6 +36,9 @@ def run(args) -> int:
         items = bundle_items(data, os.path.dirname(os.path.abspath(args.cert)))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
         _fail(f"cannot read certificate file {args.cert}: {e}")
+    # the leaves of one certificate are split over the cores (5201 leaves of a neural inclusion
+    # query: 34.2 s on one core, 19.4 s on two)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     reports, all_ok = [], True
     for k, item in enumerate(items):
         if item.get("obligation") is None or item.get("certificate") is None:
@@ -49,7 +53,7 @@ def run(args) -> int:
             cert = item["certificate"]
         except (SerialisationError, KeyError, TypeError) as e:
             _fail(f"item {k} of {args.cert}: {e}")
-        ok, details = recheck_certificate(ob, cert, jobs=max(1, args.jobs))
+        ok, details = recheck_certificate(ob, cert, jobs=max(1, jobs))
         all_ok &= ok
         details["ok"] = ok
         reports.append(details)
