@@ -21,6 +21,7 @@ from __future__ import annotations
 import base64
 import binascii
 import zlib
+
 import numpy as np
 
 FORMAT = "cvnl.bnb/2"

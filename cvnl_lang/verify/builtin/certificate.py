@@ -6,8 +6,7 @@ from fractions import Fraction
 
 import torch
 
-from cvnl_lang.verify.bnb_format import (FORMAT, READABLE_FORMATS, SPLIT_RULE, decode_array,  # noqa: F401
-                                         encode_array, leaf_boxes, leaf_count, leaf_tests)
+from cvnl_lang.verify.bnb_format import FORMAT, SPLIT_RULE, encode_array
 
 
 def make_certificate(ev, lo: torch.Tensor, hi: torch.Tensor, tests: torch.Tensor, bound: Fraction | None) -> dict:

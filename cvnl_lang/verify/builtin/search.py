@@ -9,8 +9,9 @@ from fractions import Fraction
 import torch
 
 from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.verify.bnb_format import leaf_count
 
-from .certificate import leaf_count, make_certificate
+from .certificate import make_certificate
 from .evaluator import Evaluator
 
 

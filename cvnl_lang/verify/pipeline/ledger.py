@@ -75,7 +75,7 @@ class Entry:
 def _leaf_count(res) -> int:
     cert = getattr(res, "certificate", None)
     if isinstance(cert, dict) and "leaves" in cert:
-        from cvnl_lang.verify.builtin.certificate import leaf_count
+        from cvnl_lang.verify.bnb_format import leaf_count
         return leaf_count(cert)
     return int(getattr(res, "leaves", 0) or getattr(res, "boxes_processed", 0) or 0)
 
