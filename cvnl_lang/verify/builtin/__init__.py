@@ -16,8 +16,12 @@ Soundness argument
    by one ``nextafter`` step (IEEE operations are correctly rounded, so the exact result is within
    half an ulp) and pads library functions by 32 ulp relative + 2**-1000 absolute before the
    step. Constants enter as the float64 interval around the exact rational. NaN (0 * inf,
-   inf - inf, domain errors) becomes [-inf, inf]; sqrt/log/1/x whose argument enclosure leaves the
-   domain give [-inf, inf], so a partially undefined goal is never "proved".
+   inf - inf, domain errors) and any inverted enclosure (lo > hi) become [-inf, inf]
+   (``rounding.sanitize``, also applied to every output enclosure before it is tested);
+   periodic functions locate their poles and extrema m pi/2 against rigorous enclosures of
+   m pi/2, so a float slip can only report a pole or an extremum that is not there;
+   sqrt/log/1/x whose argument enclosure leaves the domain give [-inf, inf], so a partially
+   undefined goal is never "proved".
 2. *Affine forms* (``affine``) are first-order Taylor/mean-value models c + g.(x - m) +- r whose
    remainder r bounds every neglected term (products, curvature via derivative ranges over the
    node enclosure, rounding via gamma_n terms, see ``rounding``). The reported enclosure is the
@@ -31,9 +35,12 @@ Soundness argument
 4. *Refutation.* A counterexample is a box centre whose point enclosure has goal_lo > the
    smallest float >= bound, whose constraint enclosures lie inside [lo_k, hi_k], and which lies
    in the exact (rational) box: so the exact goal there exceeds the bound at a region point.
+   Before it is reported, the point is evaluated again in arb ball arithmetic (``confirm``, no
+   code shared with the torch path); if that does not confirm the violation the answer is UNKNOWN.
 5. *Optimisation.* ``sup``'s upper bound is the maximum of upper enclosures over all leaves not
    excluded by the region (plus a small slack), its lower bound the certified lower enclosure at
-   a confirmed-feasible point. The certificate records the leaves with bound = upper, so
+   a confirmed-feasible point (confirmed once more in ball arithmetic, whose lower bound there is
+   taken when smaller; a witness it does not confirm is dropped). The certificate records the leaves with bound = upper, so
    ``cvnl_lang.verify.arb.recheck_certificate`` re-establishes the upper bound independently.
    Candidate witnesses are box centres and the box vertex the goal's linearisation points to;
    either way the value is re-evaluated at the point with outward rounding.

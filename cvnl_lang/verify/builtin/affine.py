@@ -21,7 +21,7 @@ import torch
 
 from . import interval as iv
 from .program import Program
-from .rounding import INF, U, dn, lib_dn, lib_up, mid_rad, up, up_sum
+from .rounding import INF, U, dn, lib_dn, lib_up, mid_rad, sanitize, up, up_sum
 
 GAM = 2.0 * U
 
@@ -40,15 +40,17 @@ def _mag(c, g, h):
 def a_range(a: Aff, h) -> tuple[torch.Tensor, torch.Tensor]:
     # c is finite (``_fix``); a NaN or infinite radius gives the whole line
     s = torch.nan_to_num(up_sum((a.g.abs() * h).sum(-1) + a.r, a.g.shape[-1] + 1), nan=INF)
-    return dn(a.c - s), up(a.c + s)
+    return sanitize(dn(a.c - s), up(a.c + s))
 
 
 def intersect(i, j):
+    """The meet of two enclosures of the same values; every node's final enclosure passes here,
+    so the result is sanitized (never NaN, never inverted)."""
     if i is None:             # no interval enclosure computed: the form's range alone
-        return j
+        return sanitize(*j)
     lo, hi = torch.maximum(i[0], j[0]), torch.minimum(i[1], j[1])
     empty = lo > hi           # impossible mathematically; keep the interval enclosure then
-    return torch.where(empty, i[0], lo), torch.where(empty, i[1], hi)
+    return sanitize(torch.where(empty, i[0], lo), torch.where(empty, i[1], hi))
 
 
 def deviation(a: Aff, X) -> torch.Tensor:

@@ -12,7 +12,7 @@ from cvnl_lang.compiler.obligation import Obligation
 from . import affine, interval
 from .points import point_estimates
 from .program import compile_program, fraction_enclosure
-from .rounding import F64
+from .rounding import F64, sanitize
 
 
 def _layers_tensors(nf) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -73,14 +73,15 @@ class Evaluator:
         counts the boxes the interval pass alone closed (a hint for the search)."""
         if skip_interval:
             forms: list = []
-            outs = affine.eval_affine(self.prog, self.weights, lo, hi, None, None, self.prog.outputs, forms)
+            outs = _sanitized(affine.eval_affine(self.prog, self.weights, lo, hi, None, None, self.prog.outputs,
+                                                 forms))
             miss = self._miss(outs[1:], lo.shape[0])
             self.interval_closed = None
             if want_grad:
                 return outs[0], outs[1:], miss, forms[0].g
             return outs[0], outs[1:], miss
         vals, states = interval.eval_intervals(self.prog, self.weights, lo, hi)
-        outs = [vals[k] for k in self.prog.outputs]
+        outs = _sanitized([vals[k] for k in self.prog.outputs])
         miss = self._miss(outs[1:], lo.shape[0])
         if refine_all or self.bound_dn is None:
             todo = miss == 0
@@ -93,8 +94,8 @@ class Evaluator:
             forms: list = []
             sub_vals = [None if v is None else (v[0][idx], v[1][idx]) for v in vals]
             sub_states = {k: _index_state(st, idx) for k, st in states.items()}
-            refined = affine.eval_affine(self.prog, self.weights, lo[idx], hi[idx], sub_vals, sub_states,
-                                         self.prog.outputs, forms)
+            refined = _sanitized(affine.eval_affine(self.prog, self.weights, lo[idx], hi[idx], sub_vals, sub_states,
+                                                    self.prog.outputs, forms))
             slope = slope.index_copy(0, idx, forms[0].g)
             outs = [(o[0].index_copy(0, idx, r[0]), o[1].index_copy(0, idx, r[1])) for o, r in zip(outs, refined)]
             miss = self._miss(outs[1:], lo.shape[0])
@@ -113,10 +114,10 @@ class Evaluator:
     def point_values(self, pts: torch.Tensor):
         """Outward-rounded goal enclosures at points and whether each point provably lies in the region."""
         vals, _ = interval.eval_intervals(self.prog, self.weights, pts, pts)
-        goal = vals[self.prog.outputs[0]]
+        outs = _sanitized([vals[k] for k in self.prog.outputs])
+        goal = outs[0]
         feas = torch.ones(pts.shape[0], dtype=torch.bool)
-        for k, o in enumerate(self.prog.outputs[1:]):
-            clo, chi = vals[o]
+        for k, (clo, chi) in enumerate(outs[1:]):
             feas &= (clo >= self.c_lo_up[k]) & (chi <= self.c_hi_dn[k])
         feas &= ((pts >= self.root_lo) & (pts <= self.root_hi)).all(1)
         return goal, feas
@@ -145,6 +146,12 @@ class Evaluator:
         hi1[rows, d] = mid
         lo2[rows, d] = mid
         return torch.cat([lo, lo2]), torch.cat([hi1, hi2])
+
+
+def _sanitized(enclosures: list) -> list:
+    """The output enclosures that the tests compare, each guarded against NaN and inversion
+    (cheap, and it keeps every test sound whatever an upstream operation returned)."""
+    return [sanitize(lo, hi) for lo, hi in enclosures]
 
 
 def _index_state(st: dict, idx):

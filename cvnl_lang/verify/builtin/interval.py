@@ -96,26 +96,45 @@ def i_log(a):
     return i_monotone(a, torch.log, None, None, 0.0, True)
 
 
-def _contains_point(lo, hi, offset, period=2 * math.pi):
-    """Does [lo, hi] (maybe) contain offset + k*period? Conservative: near misses count as hits."""
-    k = torch.ceil((lo - offset) / period)
-    pt = offset + k * period
-    slack = 1e-9 * (1.0 + lo.abs() + hi.abs())
-    return pt <= hi + slack
+# pi/2 lies strictly between these two consecutive floats (math.pi is below pi by ~1.2e-16)
+HALF_PI_DN = HALF_PI
+HALF_PI_UP = math.nextafter(HALF_PI, math.inf)
+# beyond this magnitude (or at a non-finite end) multiples of pi/2 are not located: a box there
+# counts as holding every pole and extremum
+PERIODIC_ARG_LIMIT = 1e6
+
+
+def _contains_half_pi_multiple(lo, hi, residue: int, modulus: int):
+    """Does [lo, hi] possibly contain m pi/2 for an integer m = residue (mod modulus)?
+
+    Such m satisfy lo / (pi/2) <= m <= hi / (pi/2). With pi/2 strictly between the floats
+    HALF_PI_DN and HALF_PI_UP, each quotient lies between its two float quotients; one outward
+    step covers their rounding, so every candidate m lies in [ceil(q_lo), floor(q_hi)] of the
+    widened bounds (integers, exact as floats here) and a miss is a proved miss. Ends that are
+    not finite or too large count as hits."""
+    q_lo = dn(torch.minimum(lo / HALF_PI_DN, lo / HALF_PI_UP))
+    q_hi = up(torch.maximum(hi / HALF_PI_DN, hi / HALF_PI_UP))
+    first = torch.ceil(q_lo)
+    first = first + torch.remainder(residue - first, modulus)   # the smallest candidate >= q_lo
+    far = ~(torch.isfinite(lo) & torch.isfinite(hi)) | (lo.abs() > PERIODIC_ARG_LIMIT) | \
+        (hi.abs() > PERIODIC_ARG_LIMIT)
+    return far | (first <= torch.floor(q_hi))
 
 
 def i_sin(a, shift=0.0):
-    """sin(x + shift); shift = pi/2 gives cos."""
+    """sin(x + shift) for shift 0 (sin) or pi/2 (cos)."""
     lo, hi = a
     fn = (lambda x: torch.sin(x)) if shift == 0.0 else (lambda x: torch.cos(x))
     v1, v2 = fn(lo), fn(hi)
     rlo, rhi = lib_dn(torch.minimum(v1, v2)), lib_up(torch.maximum(v1, v2))
-    has_max = _contains_point(lo, hi, HALF_PI - shift)
-    has_min = _contains_point(lo, hi, -HALF_PI - shift)
-    wide = ((hi - lo) >= 2 * math.pi) | (lo.abs() > 1e6) | (hi.abs() > 1e6) | ~torch.isfinite(lo) | ~torch.isfinite(hi)
+    # maxima of sin at m pi/2 with m = 1 (mod 4), minima at m = 3; cos: m = 0 and m = 2
+    quarter = 0 if shift == 0.0 else 1
+    has_max = _contains_half_pi_multiple(lo, hi, (1 - quarter) % 4, 4)
+    has_min = _contains_half_pi_multiple(lo, hi, (3 - quarter) % 4, 4)
+    wide = (hi - lo) >= 2 * math.pi
     rhi = torch.where(has_max | wide, 1.0, rhi.clamp(max=1.0))
     rlo = torch.where(has_min | wide, -1.0, rlo.clamp(min=-1.0))
-    return rlo, rhi
+    return sanitize(rlo, rhi)
 
 
 def i_cos(a):
@@ -124,7 +143,7 @@ def i_cos(a):
 
 def i_tan(a):
     lo, hi = a
-    pole = _contains_point(lo, hi, HALF_PI, math.pi) | ((hi - lo) >= math.pi) | (lo.abs() > 1e6) | (hi.abs() > 1e6)
+    pole = _contains_half_pi_multiple(lo, hi, 1, 2) | ((hi - lo) >= math.pi)
     rlo, rhi = lib_dn(torch.tan(lo)), lib_up(torch.tan(hi))
     return sanitize(torch.where(pole, -INF, rlo), torch.where(pole, INF, rhi))
 

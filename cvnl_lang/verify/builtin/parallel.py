@@ -1,9 +1,15 @@
-"""Parallel verification across obligations with a process pool (one torch thread each)."""
+"""Parallel verification across obligations with a process pool (one torch thread each).
+
+The workers end with their parent, however it ends, and a SIGTERM or Ctrl-C of the command kills
+them at once (``cvnl_lang.process_pool``): what they were deciding is not cached yet, and the next
+run decides it again."""
 from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+
+from cvnl_lang import interrupt
+from cvnl_lang.process_pool import guarded_pool, kill_on_interrupt, killed_on_interrupt
 
 from .search import VerifierOptions, prove, sup
 
@@ -42,7 +48,7 @@ def prove_many(obs, jobs: int = 1, options: VerifierOptions | None = None):
     obs = list(obs)
     if jobs <= 1 or len(obs) <= 1:
         return [prove(o, options) for o in obs]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with killed_on_interrupt(guarded_pool(jobs)) as pool:
         return list(pool.map(_prove_one, [(o, options) for o in obs]))
 
 
@@ -50,7 +56,7 @@ def sup_many(obs, tol: float, jobs: int = 1, options: VerifierOptions | None = N
     obs = list(obs)
     if jobs <= 1 or len(obs) <= 1:
         return [sup(o, tol, options) for o in obs]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    with killed_on_interrupt(guarded_pool(jobs)) as pool:
         return list(pool.map(_sup_one, [(o, tol, options) for o in obs]))
 
 
@@ -65,12 +71,15 @@ class WorkerPool:
     batches of a pipeline do not each pay for new processes.
 
     The workers are forked once, up front, from the thread that creates the pool: forking later,
-    while the pipeline's worker threads hold interpreter-level locks, could leave a child blocked."""
+    while the pipeline's worker threads hold interpreter-level locks, could leave a child blocked.
+    (That is the main thread, via ``BuiltinVerifier.start``, which also lets the kernel's
+    parent-death signal guard them: see parent_watch.)"""
 
     def __init__(self, jobs: int):
         import multiprocessing
         self.jobs = int(jobs)
-        self._pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"))
+        self._pool = guarded_pool(self.jobs, multiprocessing.get_context("fork"))
+        self._interrupt_token = kill_on_interrupt(self._pool)
         for f in [self._pool.submit(_one_thread_ready) for _ in range(self.jobs)]:
             f.result()
 
@@ -87,4 +96,5 @@ class WorkerPool:
         return list(self._pool.map(_prove_one, [(o, options) for o in obs]))
 
     def close(self) -> None:
+        interrupt.forget(self._interrupt_token)
         self._pool.shutdown(wait=True, cancel_futures=True)

@@ -43,8 +43,10 @@ def lib_up(x: torch.Tensor) -> torch.Tensor:
 
 
 def sanitize(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """NaN bounds (inf - inf, 0 * inf, domain errors) become the whole line: never a proof."""
-    bad = torch.isnan(lo + hi)    # NaN if either is NaN (or [-inf, inf], mapped to itself)
+    """An enclosure that is not a real interval becomes the whole line, so that it never proves
+    anything: NaN bounds (inf - inf, 0 * inf, domain errors), inverted ones (lo > hi, which would
+    pass every "hi <= bound" test) and ends at the wrong infinity ([inf, inf], [-inf, -inf])."""
+    bad = ~((lo <= hi) & (lo < INF) & (hi > -INF))    # NaN compares false
     if bool(bad.any()):
         lo = torch.where(bad, -INF, lo)
         hi = torch.where(bad, INF, hi)

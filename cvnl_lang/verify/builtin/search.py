@@ -12,6 +12,7 @@ from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.verify.bnb_format import leaf_count
 
 from .certificate import make_certificate
+from .confirm import confirmed_witness, confirms_violation
 from .evaluator import Evaluator
 
 
@@ -127,6 +128,7 @@ def _prove_separable(ob: Obligation, split, opt: VerifierOptions, t0: float) -> 
             if cert is not None and not s.empty:
                 cert = dict(cert, bound=f"{bound.numerator}/{bound.denominator}")
             return ProofResult("PROVED", leaves=s.leaves, certificate=cert if opt.certificate else None, **done)
+        # sup_separable's lower bound at its witness is confirmed by ball arithmetic already
         if s.witness is not None and math.isfinite(s.lower) and Fraction(s.lower) > bound:
             return ProofResult("REFUTED", counterexample=s.witness, counterexample_value=s.lower, **done)
         if time.perf_counter() - t0 > opt.time_limit_s or processed >= opt.max_boxes or tol < 1e-12:
@@ -186,6 +188,9 @@ def prove_with(ev: Evaluator, opt: VerifierOptions, t0: float) -> ProofResult:
                 k = int(torch.nonzero(bad)[0])
                 pt = centres[k].tolist()
                 if ev.point_in_box_exactly(pt):
+                    if not confirms_violation(ev.ob, pt, ev.bound):
+                        return result("UNKNOWN", reason=f"the violation found at {_point_dict(ev, pt)} is not "
+                                                        "confirmed by ball arithmetic")
                     return result("REFUTED", counterexample=_point_dict(ev, pt),
                                   counterexample_value=float(gv[0][k]))
             if ((hi - lo) < opt.min_width).all(1).any():
@@ -280,6 +285,10 @@ def sup_with(ev: Evaluator, tol: float, opt: VerifierOptions, t0: float) -> SupR
         live = ~region_leaf & ~prune
         q_lo, q_hi, q_ub = torch.cat([q_lo, lo[live]]), torch.cat([q_hi, hi[live]]), torch.cat([q_ub, goal[1][live]])
     upper = max(float(q_ub.max()) if q_ub.numel() else -math.inf, pruned_max)
+    if witness is not None:
+        lower, witness = confirmed_witness(ev.ob, witness, lower)
+        if converged and not (q_ub.numel() == 0 or upper + slack - lower <= tol):
+            converged, reason = False, "the witness's value is not confirmed by ball arithmetic"
     empty = upper == -math.inf and witness is None
     if not empty:
         upper = math.nextafter(upper + slack, math.inf) if math.isfinite(upper) else upper

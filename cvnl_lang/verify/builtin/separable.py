@@ -25,6 +25,7 @@ from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.obligation import Obligation
 
+from .confirm import confirmed_witness
 from .evaluator import Evaluator
 from .program import fraction_enclosure, sympy_number_fraction
 
@@ -163,6 +164,8 @@ def sup_separable(ob: Obligation, split: Split, tol: float, opt, sup_fn, t0: flo
         upper_q = vertex_max(split.constant, ranges)
         upper = fraction_enclosure(upper_q)[1]
         lower, witness = _witness_lower(ev, split, hi_res, lo_res)
+        if witness is not None:
+            lower, witness = confirmed_witness(ob, witness, lower)
         gap_ok = upper - lower <= tol
         spent = time.perf_counter() - t0 > opt.time_limit_s
         if gap_ok or spent or max(tol_k) < 1e-13:
