@@ -2,7 +2,9 @@
 
 Each command module defines ``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``.
 Modules are imported only when their subcommand runs, so `cvnlc check` does not pay for torch.
-Exceptions map to exit codes here, and nothing reaches the user as a traceback.
+Exceptions map to exit codes here, and nothing reaches the user as a traceback. SIGTERM and SIGINT
+stop the command's child processes and unwind it (``cvnl_lang.interrupt``); a command module may
+define ``resume_hint(args) -> str``, printed after "interrupted:".
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import importlib
 import sys
 
 EXIT_OK, EXIT_REFUTED, EXIT_UNKNOWN, EXIT_MODEL, EXIT_TOOL, EXIT_INTERNAL = 0, 1, 2, 3, 4, 70
+EXIT_INTERRUPTED = 130  # 128 + SIGINT; SIGTERM gives 143
 
 # subcommand -> (module, one-line help). Order is the order shown in --help.
 COMMANDS = {
@@ -35,6 +38,7 @@ EPILOG = """exit codes:
   3   model error (diagnostics printed)
   4   missing tool (dReal, z3, cvc5 ...)
   70  internal error (a bug in cvnlc: please report it)
+  130 interrupted (Ctrl-C, SIGINT); 143: terminated (SIGTERM). Run the same command again to resume
 """
 
 
@@ -83,9 +87,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_MODEL
     from cvnl_lang.diagnostics import ModelError, ToolMissing
+    from cvnl_lang.interrupt import Interrupted, handle_interrupts
     mod = importlib.import_module(args._module)
     try:
-        return int(mod.run(args))
+        with handle_interrupts():
+            return int(mod.run(args))
     except (ModelError, ToolMissing) as e:
         for d in e.diagnostics:
             print(d.render(), file=sys.stderr)
@@ -93,9 +99,9 @@ def main(argv: list[str] | None = None) -> int:
         if n:
             print(f"{n} error{'s' if n != 1 else ''}", file=sys.stderr)
         return e.exit_code
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:  # SIGINT or SIGTERM (Interrupted), or a Ctrl-C outside the handler
+        print(_interrupted_message(mod, args), file=sys.stderr, flush=True)
+        return e.exit_code if isinstance(e, Interrupted) else EXIT_INTERRUPTED
     except BrokenPipeError:
         return EXIT_OK
     except Exception as e:  # a bug in cvnlc: short message, no traceback unless asked for
@@ -106,6 +112,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cvnlc: internal error: {type(e).__name__}: {e} (set CVNL_TRACEBACK=1 for details)",
               file=sys.stderr)
         return EXIT_INTERNAL
+
+
+def _interrupted_message(mod, args) -> str:
+    """"interrupted", and what is kept for a resume where the command says (``resume_hint(args)``)."""
+    hint = getattr(mod, "resume_hint", None)
+    return f"interrupted: {hint(args)}" if hint is not None else "interrupted"
 
 
 if __name__ == "__main__":

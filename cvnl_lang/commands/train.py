@@ -54,7 +54,7 @@ def run(args) -> int:
             raise ModelError([Diagnostic("E311", f"--{key} must be positive, got {value}")])
     path = Path(args.model)
     ir = load_ir(path)
-    out = Path(args.out) if args.out else (path if path.is_dir() else path.with_suffix(""))
+    out = _out_dir(args)
     overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
     _note_ignored_settings(ir, args.preset, overrides)
     executor = None
@@ -73,6 +73,18 @@ def run(args) -> int:
         for sub, p in sorted(paths.items(), key=lambda kv: [int(t) if t.isdigit() else t for t in _split(kv[0])]):
             print(f"{sub}: {p}")
     return 0
+
+
+def resume_hint(args) -> str:
+    """Printed after "interrupted:" (a killed training job resumes from its last epoch checkpoint)."""
+    return (f"trained weights and checkpoints are kept in {_out_dir(args) / 'weights'}; "
+            "run the same command again to resume")
+
+
+def _out_dir(args) -> Path:
+    """-o OUT, else a compiled DIR itself, else the .net FILE's stem."""
+    path = Path(args.model)
+    return Path(args.out) if args.out else (path if path.is_dir() else path.with_suffix(""))
 
 
 def _note_ignored_settings(ir, preset, overrides) -> None:

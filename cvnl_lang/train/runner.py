@@ -16,8 +16,10 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from cvnl_lang import interrupt
 from cvnl_lang.compiler.backends.training.emit import TrainingJob, emit_training_scripts
 from cvnl_lang.diagnostics import Diagnostic, ModelError
+from cvnl_lang.parent_watch import die_with_parent_preexec
 from cvnl_lang.train.weights import read_meta
 
 THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
@@ -111,9 +113,16 @@ def _report_line(job: TrainingJob, line: str, progress: _Progress, log) -> None:
 
 
 def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, workers: int = 1) -> tuple[int, str]:
+    stopped_by = interrupt.is_interrupted()
+    if stopped_by:  # a job still queued when the command was stopped: do not start it
+        return 128 + stopped_by, "interrupted"
     cmd = _job_command(job, weights_dir, workers)
     env = dict(os.environ, **THREAD_ENV)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # The script dies with this thread (which waits for it) even on kill -9 of cvnlc; on SIGTERM or
+    # Ctrl-C of cvnlc it is terminated, keeping the checkpoint of its last finished epoch for a resume.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=die_with_parent_preexec(os.getpid()))
+    token = interrupt.stop_on_interrupt(proc.terminate)
     stderr_chunks: list[str] = []
     reader = threading.Thread(target=lambda: stderr_chunks.append(proc.stderr.read()), daemon=True)
     reader.start()
@@ -122,9 +131,11 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, work
             _report_line(job, line, progress, log)
         rc = proc.wait()
     except BaseException:
-        proc.terminate()  # Ctrl-C: the checkpoint of the last finished epoch stays for a resume
+        proc.terminate()
         proc.wait()
         raise
+    finally:
+        interrupt.forget(token)
     reader.join()
     return rc, "".join(stderr_chunks)
 
