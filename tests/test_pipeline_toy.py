@@ -85,4 +85,4 @@ def test_recheck_passes_on_the_certificate_and_fails_when_tampered(toy_run, tmp_
     assert entry["certificate"]["format"] == "cvnl.bnb/2"
     entry["certificate"]["bound"] = str(Fraction(entry["certificate"]["bound"]) / 2 - 1)  # a tighter, false claim
     path.write_text(json.dumps(entry))
-    assert main(["recheck", str(run)]) == 2
+    assert main(["recheck", str(run)]) == 1

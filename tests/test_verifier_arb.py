@@ -164,7 +164,7 @@ def test_cvnlc_recheck_exit_codes(tmp_path, poly_case, capsys):
     badc = _tamper(cert, "widen_leaf")
     bad = tmp_path / "bad.json"
     write_bundle(str(bad), [(ob, cert), (ob, badc)])
-    assert cvnlc(["recheck", str(bad)]) == 2
+    assert cvnlc(["recheck", str(bad)]) == 1
     junk = tmp_path / "junk.json"
     junk.write_text("{not json")
     assert cvnlc(["recheck", str(junk)]) == 3

@@ -1,7 +1,10 @@
-"""`cvnlc recheck CERT`: re-check certificates independently with arb ball arithmetic.
+"""`cvnlc recheck CERT`: re-derive a run's claim independently (``cvnl_lang.verify.check``).
 
-CERT is a ``cvnl.recheck/1`` bundle (see ``cvnl_lang.verify.arb.bundle``). Exit 0 when every
-certificate passes, 2 when any is rejected, 3 when the file is unreadable or malformed.
+CERT is a run directory or its certificate.json: the checker re-derives every level of the
+certified region from the answers by the paper's propositions and re-checks each answer it uses
+with arb ball arithmetic. A ``cvnl.recheck/1`` bundle (``cvnl_lang.verify.arb.bundle``) holds
+leaf certificates only: each is re-checked on its own. Exit 0 when everything is re-derived,
+1 when something is rejected (the first failing step is named), 3 when the file is unreadable.
 """
 from __future__ import annotations
 
@@ -39,6 +42,8 @@ def run(args) -> int:
     # the leaves of one certificate are split over the cores (5201 leaves of a neural inclusion
     # query: 34.2 s on one core, 19.4 s on two)
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    if isinstance(data, dict) and "cvnl_certificate" in data:
+        return _check_claim(args, data, max(1, jobs))
     reports, all_ok = [], True
     for k, item in enumerate(items):
         if item.get("obligation") is None or item.get("certificate") is None:
@@ -65,4 +70,27 @@ def run(args) -> int:
     if args.json:
         json.dump(reports, sys.stdout, indent=2)
         print()
-    return 0 if all_ok else 2
+    return 0 if all_ok else 1
+
+
+def _check_claim(args, data: dict, jobs: int) -> int:
+    import os
+    from cvnl_lang.verify.check import check_certificate
+
+    def progress(id_, problem):
+        if not args.json:
+            print(f"{id_}: {'ok' if problem is None else 'REJECTED: ' + problem}", flush=True)
+
+    report = check_certificate(data, os.path.dirname(os.path.abspath(args.cert)), jobs=jobs, on_item=progress)
+    if args.json:
+        json.dump(report.to_json(), sys.stdout, indent=2)
+        print()
+    else:
+        for line in report.conclusions:
+            print(f"derived: {line}")
+        if report.ok:
+            print(f"recheck: the claim is re-derived ({report.answers_used} of {report.answers_listed} answers used, "
+                  "each re-checked with arb)")
+        else:
+            print(f"recheck: REJECTED at {report.failure}")
+    return 0 if report.ok else 1

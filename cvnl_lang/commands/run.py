@@ -17,10 +17,12 @@ def add_arguments(p):
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--scheduler", help="train and verify on a Dask cluster at this address (tcp://HOST:PORT)")
+    p.add_argument("--recheck", action="store_true",
+                   help="then re-derive the certificate's claim with the independent checker (`cvnlc recheck`)")
 
 
 def run(args) -> int:
-    from cvnl_lang.commands.verify import machine_jobs
+    from cvnl_lang.commands.verify import machine_jobs, recheck_run
     from cvnl_lang.verify.pipeline.job import load_ir, verify_model
     out = Path(args.out)
     ir = load_ir(Path(args.model))
@@ -37,6 +39,17 @@ def run(args) -> int:
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
         train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True,
                   executor=executor)
-    return verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
-                        plots=not args.no_plots, ir=ir, jobs=args.jobs,
-                        fallback_jobs=machine_jobs(), executor=executor)
+    rc = verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
+                      plots=not args.no_plots, ir=ir, jobs=args.jobs,
+                      fallback_jobs=machine_jobs(), executor=executor)
+    if rc == 0 and args.recheck:
+        rc = recheck_run(out, args.jobs or machine_jobs())
+    return rc
+
+
+def resume_hint(args) -> str:
+    """Printed after "interrupted:": finished weights and epoch checkpoints stay in OUT/weights, and
+    the answers decided so far in OUT/cache."""
+    out = Path(args.out)
+    return (f"trained weights and checkpoints are kept in {out / 'weights'}, the answers decided so far in "
+            f"{out / 'cache'}; run the same command again to resume")

@@ -19,6 +19,9 @@ def add_arguments(p):
     p.add_argument("--incremental", action="store_true",
                    help="start from the levels of OUT/certificate.json and keep them where they still "
                         "certify (with OUT/cache, an edit re-decides only what depends on it)")
+    p.add_argument("--recheck", action="store_true",
+                   help="then re-derive the certificate's claim with the independent checker (`cvnlc recheck`), "
+                        "using --jobs processes")
 
 
 def run(args) -> int:
@@ -27,11 +30,34 @@ def run(args) -> int:
     if args.scheduler:
         from cvnl_lang.verify.executors import DaskExecutor
         executor = DaskExecutor(args.scheduler)
-    return verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
-                        search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
-                        jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
-                        incremental=args.incremental)
+    rc = verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
+                      search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
+                      jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
+                      incremental=args.incremental)
+    if rc == 0 and getattr(args, "recheck", False):
+        rc = recheck_run(Path(args.out), args.jobs or machine_jobs())
+    return rc
 
+
+def recheck_run(out: Path, jobs: int) -> int:
+    """The independent re-check of a finished run: 0 when its claim is re-derived, else 1."""
+    import time
+    from cvnl_lang.verify.check import check_run
+    t0 = time.perf_counter()
+    report = check_run(str(out), jobs=max(1, jobs))
+    wall = time.perf_counter() - t0
+    checked = len(report.rechecked)
+    if report.ok:
+        print(f"recheck: the claim is re-derived ({report.answers_used} answers re-checked with arb, {wall:.1f} s)")
+        return 0
+    print(f"recheck: REJECTED at {report.failure} ({checked} answers re-checked, {wall:.1f} s)")
+    return 1
+
+
+
+def resume_hint(args) -> str:
+    """Printed after "interrupted:" (the ledger stores each answer in OUT/cache as it is decided)."""
+    return f"the answers decided so far are kept in {Path(args.out) / 'cache'}; run the same command again to resume"
 
 
 def machine_jobs() -> int:

@@ -36,7 +36,7 @@ def candidate_json(cand) -> dict:
                 "P_float": [[float(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])]}
     if cand.kind == "neural":
         nf = next(iter(cand.functions.values()))
-        return {"network": nf.to_json()}
+        return {"network": {"name": nf.name, "inputs": [s.name for s in nf.inputs], **nf.to_json()}}
     if cand.kind == "polynomial":
         return {"polynomial": {"variables": [s.name.split(".", 1)[1] for s in cand.symbols],
                                "terms": [[str(Fraction(str(c))), list(e)] for c, e in cand.data["terms"]]}}
@@ -63,11 +63,15 @@ def step_json(step) -> dict:
         d["c"] = {k: _f(v) for k, v in (det.get("c") or {}).items()}
         d["r_self"] = {k: _f(v) for k, v in det.get("r_self", {}).items()}
         d["r_pair"] = {k: _f(v) for k, v in det.get("r_pair", {}).items()}
+        d["bounds"] = {n: {"lam_min_Q": _f(b.lam_min_Q), "lam_min_P": _f(b.lam_min_P), "lam_max_P": _f(b.lam_max_P)}
+                       for n, b in det.get("bounds", {}).items()}
     ch = det.get("chain")
     if ch is not None:
         d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]
         d["gains"] = [{f"{t}.{s}": _f(g) for (t, s), g in gs.items()} for gs in ch.gains]
         d["chain_mode"] = "fail_fast" if getattr(ch, "fail_fast", False) else "full"
+        d["source_boxes"] = [{n: {s.name: [_f(lo), _f(hi)] for s, (lo, hi) in box.items()} for n, box in bx.items()}
+                             for bx in ch.boxes]
     if "factors" in det:
         d["factors"] = {k: _f(v) for k, v in det["factors"].items()}
     if "target" in det:
@@ -119,8 +123,12 @@ def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> 
     isolated = {kind: {n: {"inner": _f(lv.inner), "outer": _f(lv.outer), "ok": lv.ok, "notes": lv.notes}
                        for n, lv in per.items()} for kind, per in outcome.isolated.items()}
     entries = rested_entries(outcome) if outcome.result == "certified" else outcome.ledger.entries
+    # every candidate the argument uses (Step 1 and 2 use the quadratic ones whatever the region's kind),
+    # so that `cvnlc recheck` can compare each obligation's V with it
+    used_kinds = ["quadratic"] + sorted({r["candidate"] for r in outcome.region.values()} - {"quadratic"})
+    candidate_data = {k: {n: candidate_json(c) for n, c in candidates[k].items()} for k in used_kinds if k in candidates}
     return {"cvnl_certificate": CERT_VERSION, "compiler_version": __version__, "network": ir.network,
-            "result": outcome.result, "region": region, "isolated": isolated,
+            "result": outcome.result, "region": region, "isolated": isolated, "candidates": candidate_data,
             "steps": [step_json(s) for s in outcome.steps],
             "epsilon": ir.strategy.margin, "notes": outcome.notes,
             "wall_s": round(outcome.wall_s, 3), "timings": {k: round(v, 3) for k, v in outcome.timings.items()},

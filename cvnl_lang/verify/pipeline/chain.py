@@ -74,6 +74,7 @@ class LocalResult:
     lam: list[list[Fraction]] | None = None
     scale: Fraction | None = None
     entries: list = field(default_factory=list)
+    bounds: dict[str, SubsystemBounds] = field(default_factory=dict)
 
 
 def network_local(ctx, c: dict[str, Fraction], p_hint: dict[str, Fraction] | None = None) -> LocalResult:
@@ -138,7 +139,7 @@ def _network_local(ctx, c: dict[str, Fraction], p_hint=None) -> LocalResult:
         hint = [Fraction(p_hint[n]) for n in names]
         p = hint if is_certified(lam, hint, [c[n] for n in names]) else None
     p = p or find_p(lam, [c[n] for n in names])
-    return LocalResult(p is not None, c, dict(zip(names, p)) if p else None, r_self, r_pair, lam)
+    return LocalResult(p is not None, c, dict(zip(names, p)) if p else None, r_self, r_pair, lam, bounds=bounds)
 
 
 # ------------------------------------------------------------------ steps 2 and 3
@@ -153,6 +154,7 @@ class ChainResult:
     reason: str = ""
     entries: list = field(default_factory=list)
     fail_fast: bool = False   # the mode it ran in: a rerun in the same mode asks the same queries
+    boxes: list[dict[str, dict]] = field(default_factory=list)  # per iteration: the source boxes used
 
 
 def ellipsoid_box(P: sp.Matrix, syms, level: Fraction, full: dict) -> dict:
@@ -249,11 +251,12 @@ def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction
 def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=False) -> ChainResult:
     names = [s.name for s in ctx.ir.subsystems]
     v = dict(start)
-    levels, gains_seq = [dict(v)], []
+    levels, gains_seq, boxes_seq = [dict(v)], [], []
     for _ in range(max_iter):
         if all(v[n] <= target[n] for n in names):
-            return ChainResult(True, kind, start, levels, gains_seq)
+            return ChainResult(True, kind, start, levels, gains_seq, boxes=boxes_seq)
         boxes = source_boxes(ctx, kind, v)
+        boxes_seq.append(boxes)
         queries = []
         for n in names:
             cand = ctx.candidates[kind][n]
@@ -309,7 +312,8 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=Fals
         if progress < stall and not all(v[n] <= target[n] for n in names):
             return ChainResult(False, kind, start, levels, gains_seq, None, "the chain stalled")
     ok = all(v[n] <= target[n] for n in names)
-    return ChainResult(ok, kind, start, levels, gains_seq, None, "" if ok else "iteration cap reached")
+    return ChainResult(ok, kind, start, levels, gains_seq, None, "" if ok else "iteration cap reached",
+                       boxes=boxes_seq)
 
 
 def add_gains(ctx, res: ChainResult) -> None:

@@ -133,7 +133,8 @@ def _local_record(r, scale, wall_s: float, **extra) -> StepRecord:
     """The Step-1 record of a certified network_local result."""
     return StepRecord("local", True, r.p, scale, wall_s,
                       {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                       "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries, **extra})
+                       "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries,
+                       "bounds": r.bounds, **extra})
 
 
 def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -> StepRecord:

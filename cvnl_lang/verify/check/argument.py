@@ -1,0 +1,356 @@
+"""The argument of a certificate, re-derived step by step from certificate.json alone.
+
+Claim: every trajectory of the network that starts in R = prod_i {x_i in D_i : V_i(x_i) <= c_i}
+(the certificate's region) converges to the origin. It follows, by the paper's propositions,
+from these facts, each checked here against an answer whose obligation states exactly what the
+step needs (rebuilt here from the model and the candidates) and whose leaves re-check:
+
+Step 1 (Proposition 1, quadratic V_i = x_i' P_i x_i, levels c_i, p_i):
+  the ellipsoids {V_i <= c_i} lie inside the domains; the bounds lam_min(Q_i) >= q_i,
+  lam_min(P_i) >= a_i > 0, lam_max(P_i) <= b_i hold exactly (Q_i = -(A_i'P_i + P_i A_i),
+  A_i = Df_i(0)); r_ii^2 >= sup ||P_i Dg_i||_F^2 and r_ij^2 >= sup ||P_i DG_ij||_F^2 on the
+  ellipsoids (answers local.*, local_gain.*); Lambda is exactly (gain1)/(gain2) of these numbers;
+  0 < p <= c and Lambda p < 0.  Then prod {V_i <= p_i} is invariant and attracted to 0.
+Steps 2 and 3 (Proposition 2, one reach chain per step, levels v^0, v^1, ..., v^M):
+  the start set {x in D_i : V_i <= v^0_i} is closed inside D_i (quadratic: ellipsoid in the
+  domain; learned: v^0_i below V_i's minimum on every face of D_i, answers boxcap.*); for each
+  iteration m the source boxes B_j contain {V_j <= v^m_j} (quadratic: exactly; learned: answers
+  srcbox.*); on the band v^{m+1}_i < V_i <= v^m_i, grad V_i . (f_i + sum_j G_ij) <= -eps for every
+  x_j in B_j (answers reach_band.* / reach_direct.*, the coupling terms relaxed to the boxes as
+  below); v^{m+1} <= v^m; v^M <= the target, which is Step 1's p for quadratic chains, and for
+  learned ones levels t_i with {V_i <= t_i} inside Step 2's start set (answers
+  level.<kind>_in_step2.*).  Then R = {V <= v^0} reaches the target set in finite time.
+Relaxation of a coupling term h(x_i, x_j) affine in x_j over a box with centre m and radius r:
+  sup_{x_j} h = h(x_i, 0) + sum_k (dh/dx_jk m_k + |dh/dx_jk| r_k); otherwise x_j stays a variable.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import sympy as sp
+
+from .answers import Answers
+from .errors import CheckFailure
+from .linalg import lam_max_at_most, lam_min_at_least, linearisation, to_fraction
+from .model import Model, exact
+from .statements import Projection, covers, same_expr
+
+
+def _levels(d, step: str, what: str) -> dict[str, Fraction]:
+    if not isinstance(d, dict):
+        raise CheckFailure(step, f"{what} are missing")
+    return {str(k): exact(v, f"{what} of {k}") for k, v in d.items()}
+
+
+def _need(cond: bool, step: str, message: str) -> None:
+    if not cond:
+        raise CheckFailure(step, message)
+
+
+class Argument:
+    def __init__(self, cert: dict, model: Model, answers: Answers):
+        self.cert, self.m, self.answers = cert, model, answers
+        self.conclusions: list[str] = []
+        self._inv: dict[str, sp.Matrix] = {}
+
+    # ------------------------------------------------------------ quadratic geometry
+    def quad(self, n):
+        try:
+            return self.m.candidates["quadratic"][n]
+        except KeyError:
+            raise CheckFailure("candidates", f"no quadratic candidate of {n}") from None
+
+    def ellipsoid(self, n: str, level: Fraction) -> dict:
+        """Projections of {x_n' P_n x_n <= level}: |x_k| <= sqrt(level (P^-1)_kk)."""
+        if n not in self._inv:
+            self._inv[n] = self.quad(n).P.inv()
+        syms = self.m.subsystems[n].symbols
+        return {s: Projection(radius_sq=level * to_fraction(self._inv[n][k, k])) for k, s in enumerate(syms)}
+
+    def ellipsoid_inside(self, n: str, level: Fraction, step: str) -> None:
+        sub = self.m.subsystems[n]
+        for s, proj in self.ellipsoid(n, level).items():
+            lo, hi = sub.box[s]
+            half = min(-lo, hi)
+            _need(half > 0 and proj.radius_sq < half * half, step,
+                  f"the ellipsoid {{V_{n} <= {level}}} is not inside the domain of {s}")
+
+    # ------------------------------------------------------------ Step 1
+    def local(self, step: dict) -> dict[str, Fraction]:
+        name = "local"
+        m, names = self.m, self.m.names
+        c = _levels(step.get("c"), name, "levels c")
+        p = _levels(step.get("p"), name, "levels p")
+        r_self = _levels(step.get("r_self"), name, "r_self")
+        r_pair = _levels(step.get("r_pair"), name, "r_pair")
+        _need(set(c) == set(p) == set(names), name, "c and p must name every subsystem")
+        bounds = {}
+        for n in names:
+            sub, q = m.subsystems[n], self.quad(n)
+            self.ellipsoid_inside(n, c[n], name)
+            _need(0 < p[n] <= c[n], name, f"p of {n} is not in (0, c]")
+            b = (step.get("bounds") or {}).get(n) or {}
+            lq, lp, up = (exact(b.get(k), f"{k} of {n}") for k in ("lam_min_Q", "lam_min_P", "lam_max_P"))
+            A = linearisation(sub.f, sub.symbols)
+            Q = -(A.T * q.P + q.P * A)
+            _need(lam_min_at_least(Q, lq), name, f"lam_min(Q) of {n} is below {lq}")
+            _need(lp > 0 and lam_min_at_least(q.P, lp), name, f"lam_min(P) of {n} is below {lp}")
+            _need(lam_max_at_most(q.P, up), name, f"lam_max(P) of {n} is above {up}")
+            bounds[n] = (lq, lp, up)
+            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
+            frob2 = sp.Add(*[e ** 2 for e in q.P * Dg])
+            e, _ob = self.answers.find(name, f"local.{n}", dict(
+                variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
+                region=[(q.V, None, c[n])], goal=frob2, candidates=[q]))
+            sup = self.answers.sup(e, name)
+            _need(r_self.get(n, Fraction(-1)) >= 0 and (sup is None or r_self[n] ** 2 >= sup), name,
+                  f"r_self of {n} is below the certified sup")
+        for (t, s), G in m.couplings.items():
+            st, ss = m.subsystems[t], m.subsystems[s]
+            DG = G.jacobian(sp.Matrix(st.symbols + ss.symbols))
+            frob2 = sp.expand(sp.Add(*[e ** 2 for e in self.quad(t).P * DG]))
+            total = self._pair_sup(t, s, c, frob2)
+            key = f"{t}.{s}"
+            _need(key in r_pair and r_pair[key] >= 0 and r_pair[key] ** 2 >= total, name,
+                  f"r_pair of {key} is below the certified sup")
+        idx = {n: k for k, n in enumerate(names)}
+        lam = [[Fraction(0)] * len(names) for _ in names]
+        for i in names:
+            lq, lp, up = bounds[i]
+            coupling = sum((r for k, r in r_pair.items() if k.split(".")[0] == i), Fraction(0))
+            lam[idx[i]][idx[i]] = -lq / up + 2 * (r_self[i] + coupling) / lp
+        for (t, s) in m.couplings:
+            lam[idx[t]][idx[s]] += r_pair[f"{t}.{s}"] / bounds[s][1]
+        _need(set(r_pair) == {f"{t}.{s}" for t, s in m.couplings}, name, "r_pair must name every coupling")
+        stated = step.get("Lambda")
+        _need(isinstance(stated, list) and len(stated) == len(names)
+              and all(isinstance(r, list) and len(r) == len(names) for r in stated), name, "Lambda is malformed")
+        for i in range(len(names)):
+            for j in range(len(names)):
+                _need(exact(stated[i][j], "Lambda") == lam[i][j], name,
+                      f"Lambda[{names[i]}][{names[j]}] is not what the certified gains give")
+        for i, n in enumerate(names):
+            _need(sum(lam[i][k] * p[names[k]] for k in range(len(names))) < 0, name, f"(Lambda p)_{n} is not < 0")
+        self.conclusions.append("Step 1: prod {V_i <= p_i} is invariant and attracted to the origin")
+        return p
+
+    def _pair_sup(self, t, s, c, frob2) -> Fraction:
+        """Upper bound of sup ||P_t DG_ts||_F^2 over both ellipsoids: one answer, or a target part
+        and a source part (each a function of one subsystem) whose goals sum to it."""
+        m, name = self.m, "local"
+        st, ss = m.subsystems[t], m.subsystems[s]
+        if frob2 == 0:
+            return Fraction(0)
+        both = dict(variables=st.symbols + ss.symbols, domain={**st.box, **ss.box},
+                    projections={**self.ellipsoid(t, c[t]), **self.ellipsoid(s, c[s])},
+                    region=[(self.quad(t).V, None, c[t]), (self.quad(s).V, None, c[s])], goal=frob2)
+        whole = self.answers.find_optional(f"local_gain.{t}.{s}", both)
+        if whole is not None:
+            sup = self.answers.sup(whole[0], name)
+            return sup if sup is not None else Fraction(0)
+        total, goals = Fraction(0), []
+        for side, n in (("target", t), ("source", s)):
+            sub = m.subsystems[n]
+            found = self.answers.find_optional(f"local_gain.{t}.{s}.{side}", dict(
+                variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
+                region=[(self.quad(n).V, None, c[n])], goal=None))
+            if found is not None:
+                goals.append(found[1].goal)
+                sup = self.answers.sup(found[0], name)
+                total += sup if sup is not None else 0
+        _need(bool(goals) and same_expr(sp.Add(*goals), frob2), name,
+              f"the local gain answers of {t} <- {s} do not add up to ||P DG||_F^2")
+        return total
+
+    # ------------------------------------------------------------ Steps 2 and 3
+    def start_inside(self, kind: str, n: str, level: Fraction, step: str) -> None:
+        if kind == "quadratic":
+            self.ellipsoid_inside(n, level, step)
+            return
+        sub, cand = self.m.subsystems[n], self.m.candidates[kind][n]
+        for s in sub.symbols:
+            for side, val in (("lo", sub.box[s][0]), ("hi", sub.box[s][1])):
+                face = {**sub.box, s: (val, val)}
+                e, _ob = self.answers.find(step, f"boxcap.{kind}.{n}.{s.name.split('.', 1)[1]}_{side}", dict(
+                    variables=sub.symbols, domain=face, projections=None, region=[], goal=-cand.V,
+                    candidates=[cand]))
+                sup = self.answers.sup(e, step)
+                _need(sup is not None and level < -sup, step,
+                      f"{{V_{n} <= {level}}} may touch the {side} face of {s}")
+
+    def boxes_valid(self, kind: str, n: str, level: Fraction, box: dict, step: str, read: set) -> None:
+        sub = self.m.subsystems[n]
+        for s in sub.symbols:
+            _need(s in box, step, f"the source box of {n} has no {s}")
+            if kind == "quadratic":
+                proj = self.ellipsoid(n, level)[s]
+            elif s not in read:
+                proj = None
+            else:
+                cand = self.m.candidates[kind][n]
+                ends = []
+                for sign, tag in ((1, "+"), (-1, "-")):
+                    e, _ob = self.answers.find(step, f"srcbox.{kind}.{n}.{s.name.split('.', 1)[1]}{tag}", dict(
+                        variables=sub.symbols, domain=sub.box, projections=None, region=[(cand.V, None, level)],
+                        goal=sign * s, candidates=[cand]))
+                    ends.append(self.answers.sup(e, step, empty=Fraction(-1)))
+                proj = Projection(lo=-ends[1], hi=ends[0])
+            _need(covers(box[s], sub.box[s], proj), step, f"the source box of {s} misses part of {{V_{n} <= {level}}}")
+
+    def chain(self, step: dict, kind: str, target: dict[str, Fraction]) -> dict[str, Fraction]:
+        name, m = step.get("name", f"reach({kind})"), self.m
+        iters = [_levels(lv, name, "iteration levels") for lv in step.get("iterations") or []]
+        _need(bool(iters), name, "no iterations")
+        start = _levels(step.get("levels"), name, "start levels")
+        _need(iters[0] == start, name, "the first iteration is not the step's levels")
+        for lv in iters:
+            _need(set(lv) == set(m.names), name, "an iteration does not name every subsystem")
+        boxes_seq = step.get("source_boxes")
+        _need(isinstance(boxes_seq, list) and len(boxes_seq) == len(iters) - 1, name,
+              "one set of source boxes per iteration is needed")
+        for n in m.names:
+            self.start_inside(kind, n, start[n], name)
+        read = set()
+        for (t, s), G in m.couplings.items():
+            read |= set(m.subsystems[s].symbols) & set().union(*[e.free_symbols for e in G])
+        gains_seq = step.get("gains") or []
+        for it in range(len(iters) - 1):
+            v, nxt = iters[it], iters[it + 1]
+            boxes = self._boxes(boxes_seq[it], name)
+            for n in m.names:
+                self.boxes_valid(kind, n, v[n], boxes[n], name, read)
+            for n in m.names:
+                _need(nxt[n] <= v[n], name, f"iteration {it + 1} raises the level of {n}")
+                self._reach(kind, n, v[n], nxt[n], boxes, name)
+            if it < len(gains_seq):
+                self._gains(kind, v, boxes, gains_seq[it], name)
+        last = iters[-1]
+        for n in m.names:
+            _need(last[n] <= target[n], name, f"the last iteration does not reach the target set of {n}")
+        self.conclusions.append(f"{name}: prod {{V_i <= v^0_i}} reaches the target set in finite time")
+        return start
+
+    def _boxes(self, d, step) -> dict:
+        try:
+            out = {}
+            for n, per in d.items():
+                syms = {s.name: s for s in self.m.subsystems[n].symbols}
+                out[n] = {syms[k]: (exact(lo, "box"), exact(hi, "box")) for k, (lo, hi) in per.items()}
+            _need(set(out) == set(self.m.names), step, "source boxes must name every subsystem")
+            return out
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise CheckFailure(step, f"malformed source boxes: {e}") from e
+
+    def _decrease(self, kind: str, n: str, boxes: dict):
+        m = self.m
+        cand, sub = m.candidates[kind][n], m.subsystems[n]
+        total = sp.Add(*[g * fk for g, fk in zip(cand.grad, list(sub.f))])
+        extra_vars, extra_dom, extra_proj = [], {}, {}
+        for (t, s), G in m.couplings.items():
+            if t != n:
+                continue
+            term = sp.Add(*[g * gk for g, gk in zip(cand.grad, list(G))])
+            relaxed, left = relax(term, boxes[s])
+            for x in left:
+                extra_vars.append(x)
+                extra_dom[x] = m.subsystems[s].box[x]
+                extra_proj[x] = Projection(lo=boxes[s][x][0], hi=boxes[s][x][1])
+            total = total + relaxed
+        return total, extra_vars, extra_dom, extra_proj
+
+    def _reach(self, kind, n, outer, inner, boxes, step):
+        m = self.m
+        cand, sub = m.candidates[kind][n], m.subsystems[n]
+        total, xv, xdom, xproj = self._decrease(kind, n, boxes)
+        own = {s: Projection(lo=boxes[n][s][0], hi=boxes[n][s][1]) for s in sub.symbols}
+        common = dict(variables=sub.symbols + xv, domain={**sub.box, **xdom}, projections={**own, **xproj},
+                      candidates=[cand])
+        band_claim = dict(common, region=[(cand.V, inner, outer)], goal=total, bound=-m.eps)
+        band = self.answers.find_optional(f"reach_band.{n}", band_claim, step)
+        if band is not None:
+            _need(band[0].get("answer") == "PROVED", step, f"reach_band.{n} is not proved")
+            return
+        if not self.answers.by_id.get(f"reach_direct.{n}"):
+            self.answers.find(step, f"reach_band.{n}", band_claim)   # fails, saying why
+        e, _ob = self.answers.find(step, f"reach_direct.{n}", dict(
+            common, region=[(cand.V, None, outer), (total, -m.eps, None)], goal=cand.V))
+        sup = self.answers.sup(e, step)
+        _need(sup is None or inner >= sup, step, f"the level {inner} of {n} is below the certified sup {sup}")
+
+    def _gains(self, kind, v, boxes, gains: dict, step):
+        m = self.m
+        for key, g in (gains or {}).items():
+            t, _, s = str(key).partition(".")
+            _need((t, s) in m.couplings, step, f"a gain of an unknown coupling {key}")
+            cand, sub = m.candidates[kind][t], m.subsystems[t]
+            G = m.couplings[(t, s)]
+            relaxed, left = relax(sp.Add(*[a * b for a, b in zip(cand.grad, list(G))]), boxes[s])
+            _need(not left, step, f"gain {key} is not a function of {t} alone")
+            e, _ob = self.answers.find(step, f"gain.{t}.{s}", dict(
+                variables=sub.symbols, domain=sub.box,
+                projections={x: Projection(lo=boxes[t][x][0], hi=boxes[t][x][1]) for x in sub.symbols},
+                region=[(cand.V, None, v[t])], goal=relaxed, candidates=[cand]))
+            sup = self.answers.sup(e, step)
+            _need(sup is None or exact(g, "gain") >= sup, step, f"gain {key} is below its certified sup")
+
+    def learned_targets(self, kind: str, quad_levels: dict, stated) -> dict[str, Fraction]:
+        name = f"reach({kind}) targets"
+        target = _levels(stated, name, "targets")
+        for n in self.m.names:
+            sub, cand, q = self.m.subsystems[n], self.m.candidates[kind][n], self.quad(n)
+            e, _ob = self.answers.find(name, f"level.{kind}_in_step2.{n}", dict(
+                variables=sub.symbols, domain=sub.box, projections=None, region=[(q.V, quad_levels[n], None)],
+                goal=-cand.V, candidates=[cand, q]))
+            sup = self.answers.sup(e, name)
+            _need(n in target and (sup is None or target[n] < -sup), name,
+                  f"{{V_{n} <= {target.get(n)}}} is not shown inside Step 2's set")
+        return target
+
+    # ------------------------------------------------------------ Step 0
+    def isolated(self, kind: str, n: str, claim: dict, lam_min_Q: Fraction | None, quad_outer) -> None:
+        step = f"isolated {kind} {n}"
+        if not claim.get("ok"):
+            return
+        m = self.m
+        sub, cand = m.subsystems[n], m.candidates[kind][n]
+        inner, outer = exact(claim.get("inner"), "inner level"), exact(claim.get("outer"), "outer level")
+        dV = sp.Add(*[g * fk for g, fk in zip(cand.grad, list(sub.f))])
+        common = dict(variables=sub.symbols, domain=sub.box, projections=None, goal=-cand.V, candidates=[cand])
+        if kind == "quadratic":
+            _need(lam_min_Q is not None, step, "no lam_min(Q) bound to check the local level with")
+            A = linearisation(sub.f, sub.symbols)
+            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
+            thr = (lam_min_Q - m.eps) / 2
+            _need(thr > 0, step, "lam_min(Q) <= margin")
+            e, _ob = self.answers.find(step, f"level.local.{n}", dict(
+                common, region=[(sp.Add(*[x ** 2 for x in cand.P * Dg]), thr * thr, None)]))
+            self.ellipsoid_inside(n, outer, step)
+            self.ellipsoid_inside(n, inner, step)
+        else:
+            e, _ob = self.answers.find(step, f"level.{kind}_incl.{n}", dict(
+                common, region=[(self.quad(n).V, quad_outer, None)], candidates=[cand, self.quad(n)]))
+            self.start_inside(kind, n, outer, step)
+        sup = self.answers.sup(e, step)
+        _need(sup is None or inner < -sup, step, f"the inner level {inner} is not below the certified inf")
+        roa = "quad_roa" if kind == "quadratic" else f"{kind}_roa"
+        e, _ob = self.answers.find(step, f"level.{roa}.{n}", dict(
+            common, region=[(cand.V, inner, None), (dV, -m.eps, None)]))
+        sup = self.answers.sup(e, step)
+        _need(sup is None or outer < -sup, step, f"the outer level {outer} is not below the certified inf")
+        _need(inner <= outer, step, "inner level above the outer level")
+
+
+def relax(expr: sp.Expr, box: dict):
+    """sup over the box's variables of ``expr`` where it is affine in them (see the module doc);
+    (expr, the variables kept) otherwise."""
+    src = [s for s in box if expr.has(s)]
+    if not src:
+        return expr, []
+    if any(sp.diff(expr, a, b) != 0 for a in src for b in src):
+        return expr, src
+    out = expr.subs({s: 0 for s in src})
+    for s in src:
+        lo, hi = box[s]
+        slope = sp.diff(expr, s)
+        out = out + slope * sp.Rational(lo + hi, 2) + sp.Abs(slope) * sp.Rational(hi - lo, 2)
+    return out, []
