@@ -84,6 +84,13 @@ class Argument:
         r_self = _levels(step.get("r_self"), name, "r_self")
         r_pair = _levels(step.get("r_pair"), name, "r_pair")
         _need(set(c) == set(p) == set(names), name, "c and p must name every subsystem")
+        origin = {x: 0 for sub in m.subsystems.values() for x in sub.symbols}
+        for n in names:
+            _need(all(sp.simplify(e.subs(origin)) == 0 for e in m.subsystems[n].f), name,
+                  f"the origin is not an equilibrium of {n}")
+        for (t, s), G in m.couplings.items():
+            _need(all(sp.simplify(e.subs(origin)) == 0 for e in G), name,
+                  f"the coupling {t} <- {s} does not vanish at the origin")
         bounds = {}
         for n in names:
             sub, q = m.subsystems[n], self.quad(n)
