@@ -21,11 +21,27 @@ from cvnl_lang.verify.check import check_certificate, check_run
 DATA = Path(__file__).parent / "data" / "toyn"
 
 
+def _toy_run(tmp_path_factory, local_gains: str) -> Path:
+    out = tmp_path_factory.mktemp(f"quad_run_{local_gains}")
+    text = Path("examples/toy/toy2.net").read_text()
+    model = out / "toy2.net"
+    model.write_text(text.replace("verify { steps", f"verify {{ local_gains = {local_gains}; steps"))
+    assert main(["verify", str(model), "-o", str(out / "run"), "--no-plots", "--jobs", "1"]) == 0
+    cert = json.loads((out / "run" / "certificate.json").read_text())
+    assert next(s for s in cert["steps"] if s["name"] == "local")["gain_form"] == local_gains
+    return out / "run"
+
+
 @pytest.fixture(scope="module")
 def quad_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("quad_run")
-    assert main(["verify", "examples/toy/toy2.net", "-o", str(out), "--no-plots", "--jobs", "1"]) == 0
-    return out
+    """Step 1 with the paper's gain bounds."""
+    return _toy_run(tmp_path_factory, "paper")
+
+
+@pytest.fixture(scope="module")
+def weighted_run(tmp_path_factory):
+    """Step 1 with the P-weighted gain bounds."""
+    return _toy_run(tmp_path_factory, "weighted")
 
 
 @pytest.fixture(scope="module")
@@ -218,6 +234,49 @@ def test_recheck_exits_1_naming_the_step(quad_run, tmp_path, capsys):
     (run / "certificate.json").write_text(json.dumps(cert))
     assert main(["recheck", str(run), "--jobs", "1"]) == 1
     assert "REJECTED at region" in capsys.readouterr().out
+
+
+def t_decay_raised(c):
+    loc = _local(c)
+    loc["decay"]["A"] = str(_frac(loc["decay"]["A"]) * Fraction(11, 10))
+
+
+def t_p_w_not_the_root_of_p(c):
+    loc = _local(c)
+    loc["p_w"]["B"] = str(_frac(loc["p_w"]["B"]) * Fraction(101, 100))
+
+
+def t_own_gain_lowered(c):
+    loc = _local(c)
+    key = max(loc["r_own"], key=lambda k: _frac(loc["r_own"][k]))
+    loc["r_own"][key] = str(_frac(loc["r_own"][key]) / 2)
+
+
+def t_weighted_rho_lowered(c):
+    loc = _local(c)
+    loc["r_self"]["A"] = str(_frac(loc["r_self"]["A"]) / 2)
+
+
+def t_form_relabelled(c):
+    _local(c)["gain_form"] = "paper"
+
+
+WEIGHTED_TAMPERS = [t_decay_raised, t_p_w_not_the_root_of_p, t_own_gain_lowered, t_weighted_rho_lowered,
+                    t_form_relabelled, t_region_level_tripled, t_lambda_entry_changed, t_r_pair_lowered]
+
+
+def test_the_untampered_weighted_certificate_is_re_derived(weighted_run):
+    report = check_run(str(weighted_run), jobs=1)
+    assert report.ok, report.failure
+    assert any("weighted" in c for c in report.conclusions)
+
+
+@pytest.mark.parametrize("tamper", WEIGHTED_TAMPERS, ids=lambda f: f.__name__[2:])
+def test_a_tampered_weighted_claim_is_rejected(weighted_run, tamper):
+    cert = json.loads((weighted_run / "certificate.json").read_text())
+    assert check_certificate(copy.deepcopy(cert), str(weighted_run), leaves=False).ok
+    tamper(cert)
+    assert not check_certificate(cert, str(weighted_run), leaves=False).ok
 
 
 # ---------------------------------------------------------------- tampers the leaf pass must catch

@@ -13,10 +13,11 @@ from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, _s
 
 SOLVERS = ("builtin", "dreal", "z3", "cvc5")
 LEVEL_SEARCH = ("uniform", "per_subsystem", "both")
+LOCAL_GAINS = ("paper", "weighted", "both")   # Step 1's gain bounds (verify/pipeline/engine.py)
 REACH_KINDS = ("quadratic", "neural", "polynomial", "sos", "weights")
 OPTION_KEYS = {  # key -> reader; all land in StrategyIR.options
     "timeout": "number", "max_iterations": "int", "level_search": "name", "tolerance": "number",
-    "scale_step": "number", "jobs": "int", "solver_options": "block",
+    "scale_step": "number", "jobs": "int", "solver_options": "block", "local_gains": "local_gains",
 }
 KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value", "levels": "any",
         **{k: ("block" if v == "block" else "value") for k, v in OPTION_KEYS.items()}}
@@ -84,7 +85,8 @@ def lower_verify(spec: ast.Verify | None, scope: Scope, ir_subsystems: list[str]
         val = attempt(lambda e=e, kind=kind: (
             _int_or_text(S.number(e, scope, positive=True)) if kind == "number" else
             S.integer(e, scope, minimum=1) if kind == "int" else
-            S.name(e, scope, LEVEL_SEARCH) if kind == "name" else S.generic(e, scope)))
+            S.name(e, scope, LEVEL_SEARCH) if kind == "name" else
+            S.name(e, scope, LOCAL_GAINS) if kind == "local_gains" else S.generic(e, scope)))
         if val is not None:
             options[key] = val
     if "levels" in es:

@@ -65,6 +65,13 @@ def step_json(step) -> dict:
         d["r_pair"] = {k: _f(v) for k, v in det.get("r_pair", {}).items()}
         d["bounds"] = {n: {"lam_min_Q": _f(b.lam_min_Q), "lam_min_P": _f(b.lam_min_P), "lam_max_P": _f(b.lam_max_P)}
                        for n, b in det.get("bounds", {}).items()}
+        d["gain_form"] = det.get("gain_form", "paper")
+        if d["gain_form"] == "weighted":
+            d["p_w"] = {k: _f(v) for k, v in (det.get("p_w") or {}).items()}
+            d["decay"] = {k: _f(v) for k, v in (det.get("decay") or {}).items()}
+            d["r_own"] = {k: _f(v) for k, v in (det.get("r_own") or {}).items()}
+        if "forms_tried" in det:
+            d["forms_tried"] = det["forms_tried"]
     ch = det.get("chain")
     if ch is not None:
         d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]

@@ -153,6 +153,28 @@ def local_gain(ir: SystemIR, der, target: str, source: str, ci, cj, r=None) -> O
                  levels={target: str(ci), source: str(cj)}, r=None if r is None else exact(r))
 
 
+
+def local_weighted(ir: SystemIR, der, sub: str, c, rho=None) -> Obligation:
+    """Weighted Step 1: ||P_i^(1/2) Dg_i P_i^(-1/2)||_F^2 <= rho^2 on P_i(c) ∩ box.  id ``local_w.<S>``."""
+    from cvnl_lang.compiler.passes.weighted_norms import remainder_goal
+    c = exact(c)
+    return _make(ir, f"local_w.{sub}", "local", [sub], [Constraint(_quad_V(der, sub), None, c)],
+                 remainder_goal(der.subsystems[sub]), None if rho is None else exact(rho) ** 2, _span_sub(ir, sub),
+                 level=c, form="weighted_frobenius_squared")
+
+
+def local_weighted_gain(ir: SystemIR, der, target: str, source: str, which: str, ci, cj, r=None) -> Obligation:
+    """Weighted Step 1 coupling gains on P_i(c_i) × P_j(c_j) (∩ boxes): ``which`` = "own" bounds
+    ||P_i^(1/2) D_{x_i}G_ij P_i^(-1/2)||_F^2 (a_ij^2), "other" ||P_i^(1/2) D_{x_j}G_ij P_j^(-1/2)||_F^2
+    (b_ij^2).  id ``local_w_gain.<T>.<S>.<which>``."""
+    from cvnl_lang.compiler.passes.weighted_norms import coupling_goals
+    own, other = coupling_goals(der.subsystems[target], der.subsystems[source], der.couplings[(target, source)])
+    ci, cj = exact(ci), exact(cj)
+    region = [Constraint(_quad_V(der, target), None, ci), Constraint(_quad_V(der, source), None, cj)]
+    return _make(ir, f"local_w_gain.{target}.{source}.{which}", "local_gain", [target, source], region,
+                 own if which == "own" else other, None if r is None else exact(r) ** 2,
+                 _span_coupling(ir, target, source), levels={target: str(ci), source: str(cj)})
+
 # ---------------------------------------------------------------- isolated certificates
 _SHORT = {"quadratic": "quad", "neural": "neural", "polynomial": "poly"}
 _ROA_KIND = {"quadratic": "quad_roa", "neural": "neural_roa", "polynomial": "poly_roa"}

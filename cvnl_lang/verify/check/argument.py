@@ -31,7 +31,7 @@ import sympy as sp
 
 from .answers import Answers
 from .errors import CheckFailure
-from .linalg import lam_max_at_most, lam_min_at_least, linearisation, to_fraction
+from .linalg import lam_max_at_most, lam_min_at_least, lam_min_at_least_pencil, linearisation, to_fraction
 from .model import Model, exact
 from .statements import Projection, covers, same_expr
 
@@ -91,6 +91,9 @@ class Argument:
         for (t, s), G in m.couplings.items():
             _need(all(sp.simplify(e.subs(origin)) == 0 for e in G), name,
                   f"the coupling {t} <- {s} does not vanish at the origin")
+        if step.get("gain_form", "paper") == "weighted":
+            return self.local_weighted(step, c, p, r_self, r_pair)
+        _need(step.get("gain_form", "paper") == "paper", name, f"unknown gain form {step.get('gain_form')!r}")
         bounds = {}
         for n in names:
             sub, q = m.subsystems[n], self.quad(n)
@@ -129,6 +132,69 @@ class Argument:
         for (t, s) in m.couplings:
             lam[idx[t]][idx[s]] += r_pair[f"{t}.{s}"] / bounds[s][1]
         _need(set(r_pair) == {f"{t}.{s}" for t, s in m.couplings}, name, "r_pair must name every coupling")
+        self._same_lambda(step, lam)
+        for i, n in enumerate(names):
+            _need(sum(lam[i][k] * p[names[k]] for k in range(len(names))) < 0, name, f"(Lambda p)_{n} is not < 0")
+        self.conclusions.append("Step 1: prod {V_i <= p_i} is invariant and attracted to the origin")
+        return p
+
+    def local_weighted(self, step: dict, c, p, rho, b) -> dict[str, Fraction]:
+        """Step 1 in the P-weighted norms (w_i = sqrt(V_i)):
+        dw_i/dt <= (-mu_i/2 + rho_i + sum_j a_ij) w_i + sum_j b_ij w_j, with Q_i - mu_i P_i >= 0 and
+        rho_i, a_ij, b_ij bounding sup ||P_i^(1/2) M P_k^(-1/2)||_F = sqrt(sup tr(M' P_i M P_k^-1)) of
+        M = Dg_i, D_{x_i}G_ij (k = i) and D_{x_j}G_ij (k = j) on the ellipsoids."""
+        name, m, names = "local", self.m, self.m.names
+        p_w = _levels(step.get("p_w"), name, "p_w")
+        mu = _levels(step.get("decay"), name, "decay rates")
+        a = _levels(step.get("r_own"), name, "r_own")
+        _need(set(p_w) == set(names) and set(mu) == set(names), name, "p_w and the decay rates must name every subsystem")
+        keys = {f"{t}.{s}" for t, s in m.couplings}
+        _need(set(a) == keys and set(b) == keys, name, "r_own and r_pair must name every coupling")
+
+        def wfrob(M, P_out, P_in):
+            return sp.expand((M.T * P_out * M * P_in.inv()).trace())
+
+        for n in names:
+            sub, q = m.subsystems[n], self.quad(n)
+            self.ellipsoid_inside(n, c[n], name)
+            bq = exact(((step.get("bounds") or {}).get(n) or {}).get("lam_min_Q"), f"lam_min_Q of {n}")
+            _need(lam_min_at_least(-(linearisation(sub.f, sub.symbols).T * q.P + q.P * linearisation(sub.f, sub.symbols)),
+                                   bq), name, f"lam_min(Q) of {n} is below {bq}")
+            _need(p_w[n] > 0 and p_w[n] ** 2 == p[n] and p[n] <= c[n], name, f"p of {n} is not p_w^2 in (0, c]")
+            A = linearisation(sub.f, sub.symbols)
+            Q = -(A.T * q.P + q.P * A)
+            _need(mu[n] > 0 and lam_min_at_least_pencil(Q, q.P, mu[n]), name, f"Q - mu P of {n} is not >= 0")
+            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
+            e, _ob = self.answers.find(name, f"local_w.{n}", dict(
+                variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
+                region=[(q.V, None, c[n])], goal=wfrob(Dg, q.P, q.P), candidates=[q]))
+            sup = self.answers.sup(e, name)
+            _need(rho.get(n, Fraction(-1)) >= 0 and (sup is None or rho[n] ** 2 >= sup), name,
+                  f"rho of {n} is below the certified sup")
+        for (t, s), G in m.couplings.items():
+            st, ss = m.subsystems[t], m.subsystems[s]
+            DG = G.jacobian(sp.Matrix(st.symbols + ss.symbols))
+            nt = len(st.symbols)
+            P_t, P_s = self.quad(t).P, self.quad(s).P
+            for which, stated, expr in (("own", a, wfrob(DG[:, :nt], P_t, P_t)),
+                                        ("other", b, wfrob(DG[:, nt:], P_t, P_s))):
+                total = self._pair_sup(t, s, c, expr, f"local_w_gain.{t}.{s}.{which}")
+                key = f"{t}.{s}"
+                _need(stated[key] >= 0 and stated[key] ** 2 >= total, name, f"gain {which} of {key} is below its sup")
+        idx = {n: k for k, n in enumerate(names)}
+        lam = [[Fraction(0)] * len(names) for _ in names]
+        for i in names:
+            lam[idx[i]][idx[i]] = -mu[i] / 2 + rho[i] + sum((r for k, r in a.items() if k.split(".")[0] == i), Fraction(0))
+        for (t, s) in m.couplings:
+            lam[idx[t]][idx[s]] += b[f"{t}.{s}"]
+        self._same_lambda(step, lam)
+        for i, n in enumerate(names):
+            _need(sum(lam[i][k] * p_w[names[k]] for k in range(len(names))) < 0, name, f"(Lambda' p_w)_{n} is not < 0")
+        self.conclusions.append("Step 1 (weighted gains): prod {V_i <= p_i} is invariant and attracted to the origin")
+        return p
+
+    def _same_lambda(self, step: dict, lam) -> None:
+        names, name = self.m.names, "local"
         stated = step.get("Lambda")
         _need(isinstance(stated, list) and len(stated) == len(names)
               and all(isinstance(r, list) and len(r) == len(names) for r in stated), name, "Lambda is malformed")
@@ -136,12 +202,8 @@ class Argument:
             for j in range(len(names)):
                 _need(exact(stated[i][j], "Lambda") == lam[i][j], name,
                       f"Lambda[{names[i]}][{names[j]}] is not what the certified gains give")
-        for i, n in enumerate(names):
-            _need(sum(lam[i][k] * p[names[k]] for k in range(len(names))) < 0, name, f"(Lambda p)_{n} is not < 0")
-        self.conclusions.append("Step 1: prod {V_i <= p_i} is invariant and attracted to the origin")
-        return p
 
-    def _pair_sup(self, t, s, c, frob2) -> Fraction:
+    def _pair_sup(self, t, s, c, frob2, base_id: str | None = None) -> Fraction:
         """Upper bound of sup ||P_t DG_ts||_F^2 over both ellipsoids: one answer, or a target part
         and a source part (each a function of one subsystem) whose goals sum to it."""
         m, name = self.m, "local"
@@ -151,14 +213,15 @@ class Argument:
         both = dict(variables=st.symbols + ss.symbols, domain={**st.box, **ss.box},
                     projections={**self.ellipsoid(t, c[t]), **self.ellipsoid(s, c[s])},
                     region=[(self.quad(t).V, None, c[t]), (self.quad(s).V, None, c[s])], goal=frob2)
-        whole = self.answers.find_optional(f"local_gain.{t}.{s}", both)
+        base_id = base_id or f"local_gain.{t}.{s}"
+        whole = self.answers.find_optional(base_id, both)
         if whole is not None:
             sup = self.answers.sup(whole[0], name)
             return sup if sup is not None else Fraction(0)
         total, goals = Fraction(0), []
         for side, n in (("target", t), ("source", s)):
             sub = m.subsystems[n]
-            found = self.answers.find_optional(f"local_gain.{t}.{s}.{side}", dict(
+            found = self.answers.find_optional(f"{base_id}.{side}", dict(
                 variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
                 region=[(self.quad(n).V, None, c[n])], goal=None))
             if found is not None:
@@ -166,7 +229,7 @@ class Argument:
                 sup = self.answers.sup(found[0], name)
                 total += sup if sup is not None else 0
         _need(bool(goals) and same_expr(sp.Add(*goals), frob2), name,
-              f"the local gain answers of {t} <- {s} do not add up to ||P DG||_F^2")
+              f"the {base_id} answers do not add up to the gain's norm")
         return total
 
     # ------------------------------------------------------------ Steps 2 and 3

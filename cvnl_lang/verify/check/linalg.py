@@ -44,6 +44,12 @@ def lam_max_at_most(M: sp.Matrix, t: Fraction) -> bool:
     return is_psd(shifted(M, t, -1))
 
 
+def lam_min_at_least_pencil(Q: sp.Matrix, P: sp.Matrix, mu: Fraction) -> bool:
+    """Q - mu P >= 0 (so x'Qx >= mu x'Px for every x)."""
+    n = Q.rows
+    return is_psd([[to_fraction(Q[i, j]) - mu * to_fraction(P[i, j]) for j in range(n)] for i in range(n)])
+
+
 def linearisation(f: sp.Matrix, symbols) -> sp.Matrix:
     """A = Df(0), exact; an irrational entry is an error."""
     J = f.jacobian(sp.Matrix(symbols)).subs({s: 0 for s in symbols})

@@ -22,6 +22,8 @@ def run_record(outcome) -> dict:
             r = {n: v for n, v in det["r_self"].items()}
             r.update({k: v for k, v in det["r_pair"].items()})
             rec["local"] = {"levels": _levels(det["c"]), "r": r}
+            if det.get("gain_form") == "weighted":
+                rec["local"].update({"form": "weighted", "r_own": dict(det["r_own"])})
         elif det.get("chosen") and det.get("chain") is not None:
             ch = det["chain"]
             kind = ch.kind

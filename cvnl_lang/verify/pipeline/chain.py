@@ -75,6 +75,10 @@ class LocalResult:
     scale: Fraction | None = None
     entries: list = field(default_factory=list)
     bounds: dict[str, SubsystemBounds] = field(default_factory=dict)
+    form: str = "paper"                          # which gain bounds built Λ (see local_weighted.py)
+    p_w: dict[str, Fraction] | None = None       # weighted form: p in w = sqrt(V) units (p = p_w^2)
+    decay: dict[str, Fraction] = field(default_factory=dict)       # weighted form: mu_i with Q_i >= mu_i P_i
+    r_own: dict[tuple[str, str], Fraction] = field(default_factory=dict)  # weighted form: a_ij
 
 
 def network_local(ctx, c: dict[str, Fraction], p_hint: dict[str, Fraction] | None = None) -> LocalResult:
@@ -91,6 +95,29 @@ def qbox(ctx, n: str, level: Fraction) -> dict:
     return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, n, d.symbols))
 
 
+def pair_sup_queries(ctx, id_: str, t: str, s: str, expr: sp.Expr, c: dict[str, Fraction]) -> list:
+    """Queries whose sups add up to an upper bound of sup ``expr`` over both quadratic sets
+    {V_t <= c_t} x {V_s <= c_s}: a target part and a source part when ``expr`` splits so (two sups
+    over one subsystem each, ids ``<id>.target`` / ``<id>.source``), else one query ``<id>``."""
+    der = ctx.der
+    parts = split_by_groups(expr, [der.subsystems[t].symbols, der.subsystems[s].symbols])
+    if parts is not None:
+        pieces = [(f"{id_}.{side}", n, part) for side, n, part in (("target", t, parts[0]), ("source", s, parts[1]))]
+    else:
+        pieces = [(id_, None, expr)]
+    out = []
+    for piece_id, n, part in pieces:
+        if part == 0:
+            continue
+        names_ = [n] if n else [t, s]
+        syms = [x for m in names_ for x in der.subsystems[m].symbols]
+        box = {k: v for m in names_ for k, v in qbox(ctx, m, c[m]).items()}
+        region = [Constraint(ctx.candidates["quadratic"][m].V, None, c[m]) for m in names_]
+        out.append(query(piece_id, "local_gain", syms, box, region, part, {}, ctx.coupling_origin(t, s),
+                         {"target": t, "source": s, "levels": [c[t], c[s]]}))
+    return out
+
+
 def _network_local(ctx, c: dict[str, Fraction], p_hint=None) -> LocalResult:
     """r_ii and r_ij for the levels c (all queries independent: decided as one batch), then Λ and p."""
     ir, der = ctx.ir, ctx.der
@@ -104,24 +131,8 @@ def _network_local(ctx, c: dict[str, Fraction], p_hint=None) -> LocalResult:
                                   frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
     pair_queries = []  # (coupling, query)
     for (t, s), cd in der.couplings.items():
-        dt, ds = der.subsystems[t], der.subsystems[s]
-        frob2 = sp.expand(sp.Add(*[e ** 2 for e in dt.P * cd.DG]))
-        parts = split_by_groups(frob2, [dt.symbols, ds.symbols])
-        if parts is not None:  # a sum of a target part and a source part: two sups over one subsystem each
-            pieces = [(f"local_gain.{t}.{s}.{side}", n, part)
-                      for side, n, part in (("target", t, parts[0]), ("source", s, parts[1]))]
-        else:
-            pieces = [(f"local_gain.{t}.{s}", None, frob2)]
-        for id_, n, part in pieces:
-            if part == 0:
-                continue
-            names_ = [n] if n else [t, s]
-            syms = [x for m in names_ for x in der.subsystems[m].symbols]
-            box = {k: v for m in names_ for k, v in qbox(ctx, m, c[m]).items()}
-            region = [Constraint(ctx.candidates["quadratic"][m].V, None, c[m]) for m in names_]
-            pair_queries.append(((t, s), query(id_, "local_gain", syms, box, region, part, {},
-                                               ctx.coupling_origin(t, s),
-                                               {"target": t, "source": s, "levels": [c[t], c[s]]})))
+        frob2 = sp.expand(sp.Add(*[e ** 2 for e in der.subsystems[t].P * cd.DG]))
+        pair_queries += [((t, s), q) for q in pair_sup_queries(ctx, f"local_gain.{t}.{s}", t, s, frob2, c)]
     answers = ctx.ledger.sup_many(self_queries + [q for _, q in pair_queries], ctx.gain_tol)
     if any(e.answer == "UNKNOWN" for e in answers):
         return LocalResult(False, c, None)

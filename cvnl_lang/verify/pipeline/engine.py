@@ -130,41 +130,78 @@ def reused_levels(previous: dict | None, cap: dict[str, Fraction]) -> dict[str, 
 
 
 def _local_record(r, scale, wall_s: float, **extra) -> StepRecord:
-    """The Step-1 record of a certified network_local result."""
-    return StepRecord("local", True, r.p, scale, wall_s,
-                      {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
-                       "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries,
-                       "bounds": r.bounds, **extra})
+    """The Step-1 record of a network_local result (certified, or the last one tried)."""
+    detail = {"c": r.c, "p": r.p, "lambda": r.lam, "r_self": r.r_self,
+              "r_pair": {f"{t}.{s}": v for (t, s), v in r.r_pair.items()}, "entries": r.entries,
+              "bounds": r.bounds, "gain_form": r.form, **extra}
+    if r.form == "weighted":
+        detail.update({"p_w": r.p_w, "decay": r.decay, "r_own": {f"{t}.{s}": v for (t, s), v in r.r_own.items()}})
+    return StepRecord("local", r.ok, r.p, scale, wall_s, detail)
 
 
-def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None) -> StepRecord:
+# Step 1's gain bounds: the paper's (Proposition 1 as published) or the P-weighted ones
+# (local_weighted.py); "both" certifies each and keeps the larger local set.
+LOCAL_GAIN_FORMS = ("paper", "weighted", "both")
+DEFAULT_LOCAL_GAINS = "both"
+
+
+def _local_fn(form: str):
+    if form == "weighted":
+        from cvnl_lang.verify.pipeline.local_weighted import network_local_weighted
+        return network_local_weighted
+    return chain_mod.network_local
+
+
+def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None, form: str | None = None) -> StepRecord:
+    """Step 1 with the gain form ``form`` (default: the model's ``local_gains``, else both)."""
+    form = form or ctx.ir.strategy.options.get("local_gains", DEFAULT_LOCAL_GAINS)
+    if form != "both":
+        return _step1(ctx, iso_q, previous, form)
+    t0 = time.perf_counter()
+    records = [_step1(ctx, iso_q, previous, f) for f in ("paper", "weighted")]
+    certified = [r for r in records if r.ok]
+    if not certified:
+        best = records[1]
+    else:
+        best = max(certified, key=lambda r: sum(float(r.levels[n] / iso_q[n].inner) for n in r.levels))
+    best.detail["forms_tried"] = {r.detail.get("gain_form"): bool(r.ok) for r in records}
+    best.wall_s = time.perf_counter() - t0
+    return best
+
+
+def _step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None, form: str) -> StepRecord:
     """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c.
     The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure).
     ``previous`` ({"c": levels, "p": p} of an earlier run): tried first, and kept if it still certifies."""
     t0 = time.perf_counter()
+    network_local = _local_fn(form)
     base = {n: lv.inner for n, lv in iso_q.items()}
     again = reused_levels((previous or {}).get("c"), base)
-    if again is not None:
-        r = chain_mod.network_local(ctx, again, p_hint=(previous or {}).get("p"))
+    if again is not None and (previous or {}).get("form", "paper") == form:
+        r = network_local(ctx, again, p_hint=(previous or {}).get("p"))
         if r.ok:
             return _local_record(r, None, time.perf_counter() - t0, reused=True)
     est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000), twins=False))
 
     def est_ok(s):
         key = Fraction(s).limit_denominator(1 << 20)
-        return chain_mod.network_local(est_ctx, _scaled(base, key * (1 + ESTIMATE_MARGIN))).ok
+        return network_local(est_ctx, _scaled(base, key * (1 + ESTIMATE_MARGIN))).ok
 
     s_est = bisect_uniform(est_ok, 0.0, 1.0, float(SCALE_STEP))
     s = Fraction(s_est).limit_denominator(1 << 20) if s_est is not None else SCALE_STEP
-    tried = []
+    tried, last = [], None
     while s > 0 and len(tried) < 8:
-        r = chain_mod.network_local(ctx, _scaled(base, s))
+        r = network_local(ctx, _scaled(base, s))
         tried.append(s)
         if r.ok:
             return _local_record(r, s, time.perf_counter() - t0, tried=tried)
+        last = r
         s = s - SCALE_STEP if s > 2 * SCALE_STEP else s / 2
-    return StepRecord("local", False, None, None, time.perf_counter() - t0,
-                      {"reason": "no scale gave Λp < 0", "tried": tried})
+    failed = StepRecord("local", False, None, None, time.perf_counter() - t0,
+                        {"reason": "no scale gave Λp < 0", "tried": tried, "gain_form": form})
+    if last is not None and last.lam is not None:
+        failed.detail.update({"last_lambda": last.lam, "last_c": last.c, "last_names": list(last.c)})
+    return failed
 
 
 def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str, Fraction], search: str,

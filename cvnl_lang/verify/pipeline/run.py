@@ -42,7 +42,7 @@ def previous_levels(certificate: dict | None) -> dict:
     for step in certificate.get("steps", []):
         name = step.get("name", "")
         if name == "local" and step.get("ok") and step.get("c") and step.get("p"):
-            out["local"] = {"c": step["c"], "p": step["p"]}
+            out["local"] = {"c": step["c"], "p": step["p"], "form": step.get("gain_form", "paper")}
         elif name.startswith("reach(") and step.get("ok") and step.get("kind_best") is True and step.get("levels"):
             out[name.split("/")[0]] = {"levels": step["levels"], "fail_fast": step.get("chain_mode") == "fail_fast"}
     return out

@@ -14,6 +14,8 @@ A finished verification (``emit_for_run``) is a record of every constant it cert
     {"eps": "1e-4",                                     # optional, default strategy.margin
      "isolated": {...LEVELS.json shape...},              # optional: the isolated certificates
      "local": {"levels": {"S1": c1, ...}, "r": {"S1": r11, "S1.S9": r19, ...}},
+                                                        # weighted gains: "form": "weighted", "r" holds rho_i
+                                                        # and b_ij, "r_own" a_ij (local_weighted.py)
      "quadratic": [{"c": {...}, "v": {...}, "gains": {"S1.S9": g19, ...}}, ...],    # reach steps, in order
                                                         # (a step with "route": "direct" certified its inner
                                                         #  levels by ineq3 alone: no ineq5 files for it)
@@ -171,8 +173,14 @@ def obligations_for_run(ir: SystemIR, der, record: Mapping, neural: Mapping[str,
     loc = record.get("local")
     if loc:
         lv, r = loc["levels"], loc.get("r", {})
-        obs = [O.local(ir, der, n, lv[n], r.get(n)) for n in names]
-        obs += [O.local_gain(ir, der, t, s, lv[t], lv[s], r.get(f"{t}.{s}")) for (t, s) in sorted(der.couplings)]
+        if loc.get("form") == "weighted":
+            r_own = loc.get("r_own", {})
+            obs = [O.local_weighted(ir, der, n, lv[n], r.get(n)) for n in names]
+            obs += [O.local_weighted_gain(ir, der, t, s, which, lv[t], lv[s], gains.get(f"{t}.{s}"))
+                    for (t, s) in sorted(der.couplings) for which, gains in (("own", r_own), ("other", r))]
+        else:
+            obs = [O.local(ir, der, n, lv[n], r.get(n)) for n in names]
+            obs += [O.local_gain(ir, der, t, s, lv[t], lv[s], r.get(f"{t}.{s}")) for (t, s) in sorted(der.couplings)]
         for n in names:  # Prop. 1 needs all of P_i(c_i) where the dynamics were checked: inside the box
             obs += O.box(ir, der, quad[n], lv[n])
         stages["local"] = [o for o in obs if not o.is_query]

@@ -1,0 +1,137 @@
+"""Step 1 in the P-weighted norms: gains that do not pay for the condition number of P_i.
+
+With w_i = sqrt(V_i) = ||P_i^(1/2) x_i|| and x_i' = A_i x_i + g_i(x_i) + sum_j G_ij(x_i, x_j), on the
+convex set prod_i {V_i <= c_i} (inside the domains):
+
+    dV_i/dt = -x_i'Q_i x_i + 2 x_i'P_i g_i + 2 sum_j x_i'P_i G_ij,      Q_i = -(A_i'P_i + P_i A_i)
+    -x_i'Q_i x_i <= -mu_i V_i                       (Q_i - mu_i P_i >= 0, checked exactly)
+    2 x_i'P_i g_i <= 2 rho_i V_i                    (g_i(x) = int_0^1 Dg_i(s x) x ds)
+    2 x_i'P_i G_ij <= 2 w_i (a_ij w_i + b_ij w_j)   (G_ij(0, 0) = 0, mean value along the segment)
+
+with rho_i, a_ij, b_ij upper bounds of the sups of ||P_i^(1/2) Dg_i P_i^(-1/2)||, ||P_i^(1/2) D_{x_i}G_ij
+P_i^(-1/2)|| and ||P_i^(1/2) D_{x_j}G_ij P_j^(-1/2)|| (Frobenius, each a certified sup: compiler/passes/
+weighted_norms.py). Dividing by 2 w_i:
+
+    dw_i/dt <= (-mu_i/2 + rho_i + sum_j a_ij) w_i + sum_j b_ij w_j = (Λ' w)_i.
+
+Λ' is Metzler, so a p > 0 with Λ'p < 0 and p_i^2 <= c_i makes prod {w_i <= p_i} = prod {V_i <= p_i^2}
+invariant and attracted to the origin (max_i w_i / p_i decreases exponentially). Against the paper's
+bounds (chain.py): the decay is mu_i = lambda_min(P^(-1/2) Q P^(-1/2)) instead of lambda_min(Q)/lambda_max(P),
+and a coupling costs its gain in the weighted norms instead of r_ij/lambda_min(P): on a lightly damped
+oscillator (cond(P) 10-100) this is the difference between certified and not; on two scalar subsystems
+z' = -z - z^3 + k z_j it certifies k < 1 (the true bound) instead of k < 2/3.
+"""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+
+from cvnl_lang.compiler.obligation import Constraint
+from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, remainder_goal
+from cvnl_lang.verify.check.linalg import is_psd
+from cvnl_lang.verify.pipeline.chain import LocalResult, pair_sup_queries, qbox, sqrt_upper
+from cvnl_lang.verify.pipeline.isolated import to_fraction
+from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, find_p, is_certified
+from cvnl_lang.verify.pipeline.queries import query
+
+
+def decay_rate(P: sp.Matrix, Q: sp.Matrix) -> Fraction:
+    """A rational mu close below lambda_min(P^-1 Q) with Q - mu P >= 0 exactly (0 if none is found)."""
+    Pf = np.array(P.tolist(), dtype=float)
+    Qf = np.array(Q.tolist(), dtype=float)
+    try:
+        from scipy.linalg import eigh
+        mu_float = float(eigh(Qf, Pf, eigvals_only=True).min())
+    except (ValueError, np.linalg.LinAlgError):
+        return Fraction(0)
+    Pq = [[to_fraction(v) for v in row] for row in P.tolist()]
+    Qq = [[to_fraction(v) for v in row] for row in Q.tolist()]
+    for shrink in (1e-12, 1e-9, 1e-6, 1e-3, 0.5):
+        mu = Fraction(mu_float * (1 - shrink)).limit_denominator(10 ** 12)
+        if mu > 0 and is_psd([[q - mu * p for q, p in zip(qr, pr)] for qr, pr in zip(Qq, Pq)]):
+            return mu
+    return Fraction(0)
+
+
+def sqrt_lower(x: Fraction) -> Fraction:
+    """A rational r <= sqrt(x), close to it."""
+    if x <= 0:
+        return Fraction(0)
+    r = Fraction(float(x) ** 0.5).limit_denominator(10 ** 12)
+    while r * r > x:
+        r = r * (1 - Fraction(1, 10 ** 9))
+    return r
+
+
+_DECAY_CACHE: dict[tuple, Fraction] = {}
+
+
+def _decay(der, n: str) -> Fraction:
+    d = der.subsystems[n]
+    key = (tuple(d.P), tuple(d.Q))
+    if key not in _DECAY_CACHE:
+        _DECAY_CACHE[key] = decay_rate(d.P, d.Q)
+    return _DECAY_CACHE[key]
+
+
+def network_local_weighted(ctx, c: dict[str, Fraction], p_hint: dict[str, Fraction] | None = None) -> LocalResult:
+    """rho_i, a_ij, b_ij for the levels c (one batch of sups), then Λ' and p (see the module doc).
+    The result's ``p`` is in V units (p_w^2), as Step 1's levels are everywhere else."""
+    with ctx.ledger.recording() as rec:
+        res = _weighted(ctx, c, p_hint)
+    res.entries = rec.entries
+    return res
+
+
+def _weighted(ctx, c, p_hint):
+    ir, der = ctx.ir, ctx.der
+    names = [s.name for s in ir.subsystems]
+    self_queries = []
+    for n in names:
+        d = der.subsystems[n]
+        Vq = ctx.candidates["quadratic"][n].V
+        self_queries.append(query(f"local_w.{n}", "local", d.symbols, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
+                                  remainder_goal(d), {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
+    pair_queries = []  # ((coupling, which), query)
+    for (t, s), cd in der.couplings.items():
+        own, other = coupling_goals(der.subsystems[t], der.subsystems[s], cd)
+        for which, expr in (("own", own), ("other", other)):
+            pair_queries += [(((t, s), which), q)
+                             for q in pair_sup_queries(ctx, f"local_w_gain.{t}.{s}.{which}", t, s, expr, c)]
+    answers = ctx.ledger.sup_many(self_queries + [q for _, q in pair_queries], ctx.gain_tol)
+    if any(e.answer == "UNKNOWN" for e in answers):
+        return LocalResult(False, c, None, form="weighted")
+    rho = {n: sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
+           for n, e in zip(names, answers)}
+    totals = {(key, which): Fraction(0) for key in der.couplings for which in ("own", "other")}
+    for (slot, _q), e in zip(pair_queries, answers[len(names):]):
+        totals[slot] += Fraction(e.bound) if e.answer == "BOUNDED" else 0
+    a = {key: sqrt_upper(totals[(key, "own")]) for key in der.couplings}
+    b = {key: sqrt_upper(totals[(key, "other")]) for key in der.couplings}
+    mu = {n: _decay(der, n) for n in names}
+    lam = build_lambda_weighted(names, mu, rho, a, b)
+    cw = [sqrt_lower(c[n]) for n in names]
+    p_w = None
+    if p_hint is not None and set(p_hint) == set(names):
+        hint = [sqrt_lower(Fraction(p_hint[n])) for n in names]
+        p_w = hint if is_certified(lam, hint, cw) else None
+    p_w = p_w or find_p(lam, cw)
+    # the eigenvalue bounds are not in Λ' but certify the isolated local levels Step 1 starts from
+    bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n)) for n in names}
+    res = LocalResult(p_w is not None, c, {n: v * v for n, v in zip(names, p_w)} if p_w else None, rho, b, lam,
+                      bounds=bounds, form="weighted", decay=mu, r_own=a)
+    res.p_w = dict(zip(names, p_w)) if p_w else None
+    return res
+
+
+def build_lambda_weighted(names, mu, rho, a, b) -> list[list[Fraction]]:
+    """Λ'_ii = -mu_i/2 + rho_i + sum_j a_ij, Λ'_ij = b_ij (exact)."""
+    idx = {n: k for k, n in enumerate(names)}
+    lam = [[Fraction(0)] * len(names) for _ in names]
+    for i in names:
+        lam[idx[i]][idx[i]] = -mu[i] / 2 + rho[i] + sum((r for (t, _s), r in a.items() if t == i), Fraction(0))
+    for (i, j), r in b.items():
+        lam[idx[i]][idx[j]] += r
+    return lam
