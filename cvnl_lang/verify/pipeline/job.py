@@ -74,6 +74,8 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     for n, r in outcome.region.items():
         areas.update(area_table(ctx, r["candidate"], {n: r["level"]}))
     cert = build_certificate(ir, cands, outcome, areas=areas)
+    if getattr(outcome, "linearisation", None) is not None:
+        cert["linearisation"] = outcome.linearisation  # the eigenvalue a refutation rests on, or the hint
     write_certificate(out_dir, cert)
     rep = build_report(ctx, outcome)
     write_report(out_dir, rep)

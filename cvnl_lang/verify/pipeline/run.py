@@ -19,6 +19,7 @@ class Outcome:
     wall_s: float
     timings: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    linearisation: dict | None = None   # after a Step-1 failure: A_net's rightmost eigenvalue (stability/)
 
 
 def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
@@ -77,7 +78,13 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     timings["local"] = local.wall_s
     if not local.ok:
         notes.append("network local stability could not be certified")
-        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+        # refuted when the linearisation is provably unstable, else an explanation of what failed
+        from cvnl_lang.verify.stability import diagnose_local_failure
+        diagnosis = diagnose_local_failure(der, names, local)
+        timings["linearisation"] = diagnosis.wall_s
+        notes += diagnosis.notes
+        return Outcome(diagnosis.result, {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes,
+                       linearisation=diagnosis.data)
     for n in names:
         region[n] = {"candidate": "quadratic", "level": local.levels[n], "step": "local"}
 
