@@ -1,7 +1,11 @@
 """Certified area, the scale-free measure of table1.md: the area (in the box) of each
 subsystem's sublevel set {x in box : V(x) <= level}, counted on a regular grid (default
 1001 x 2201 points for a 2-D box, as in the reference measurements). A measurement for the
-report, not part of any proof."""
+report, not part of any proof.
+
+The values of V behind every measurement live here, cached: node grids (2-D, 1-D), cell-midpoint
+grids (3-D) and Monte Carlo samples (higher dimensions). Which one a subsystem gets, and the exact
+formulas for quadratic candidates, are in report/measure.py."""
 from __future__ import annotations
 
 import hashlib
@@ -64,8 +68,7 @@ class _Grid:
         return self.V.nbytes
 
     def points(self, flat: np.ndarray) -> np.ndarray:
-        idx = np.unravel_index(flat, tuple(len(a) for a in self.axes))
-        return np.stack([a[i] for a, i in zip(self.axes, idx)], axis=1)
+        return _mesh_points(self.axes, flat)
 
     def count_below(self, level: float) -> int:
         """Grid points with V <= level, as a float64 evaluation counts them."""
@@ -82,6 +85,26 @@ class _Grid:
         exact = np.concatenate([self.comp.evaluate(self.points(flat[i:i + 200_000]))[0]
                                 for i in range(0, flat.size, 200_000)])
         return far + int(np.count_nonzero(exact <= level))
+
+
+class _Samples(_Grid):
+    """Values at explicit points (Monte Carlo samples), not on a mesh."""
+
+    def __init__(self, V, vol, X, comp=None, band=0.0):
+        super().__init__(V, vol, None, comp, band)
+        self.X = X
+
+    @property
+    def nbytes(self) -> int:
+        return self.V.nbytes + self.X.nbytes
+
+    def points(self, flat: np.ndarray) -> np.ndarray:
+        return self.X[flat]
+
+
+def _mesh_points(axes, flat: np.ndarray) -> np.ndarray:
+    idx = np.unravel_index(flat, tuple(len(a) for a in axes))
+    return np.stack([a[i] for a, i in zip(axes, idx)], axis=1)
 
 
 _lock = threading.Lock()
@@ -102,7 +125,7 @@ def _grid_values(cand, sub, shape) -> _Grid:
                 break
         waiting.wait()  # another thread computes this grid: use its result
     try:
-        hit = _compute_grid(cand, sub, shape)
+        hit = _compute(cand, sub, shape)
         _insert(key, hit)
         return hit
     finally:
@@ -126,21 +149,96 @@ def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread | None:
     priority (Linux: per thread), so they fill the cores the verifier leaves idle and are ready
     when the report measures areas. Grids depend on the candidate only, never on levels. Nothing
     is started when they would take more than half the cache (they would evict each other)."""
-    if not items or len(items) * 4 * int(np.prod(shape)) > CACHE_BYTES // 2:  # float32 values
+    from cvnl_lang.report.measure import layout_for
+    layouts = [layout_for(sub, shape) for _cand, sub in items]
+    points = sum(_point_count(lay, len(sub.states)) for lay, (_cand, sub) in zip(layouts, items))
+    if not items or 4 * points > CACHE_BYTES // 2:  # float32 values
         return None
     def work():
         try:
             os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         except (AttributeError, OSError):
             pass  # not Linux: an ordinary thread
-        for cand, sub in items:
+        for (cand, sub), layout in zip(items, layouts):
             try:
-                _grid_values(cand, sub, shape)
+                _grid_values(cand, sub, layout)
             except Exception:  # noqa: BLE001 - the report recomputes (and reports) it in the foreground
                 return
     t = threading.Thread(target=work, name="area-prefetch", daemon=True)
     t.start()
     return t
+
+
+# Layouts other than a node grid's shape (a tuple of point counts): ("cells", k) is the k^n grid
+# of cell midpoints, each point weighing one cell's volume exactly; ("samples", count, seed) is
+# count uniform samples of the box from a fixed seed.
+CELLS, SAMPLES = "cells", "samples"
+BATCH = 500_000
+
+
+def _point_count(layout, dimension: int) -> int:
+    if layout[0] == CELLS:
+        return int(layout[1]) ** dimension
+    if layout[0] == SAMPLES:
+        return int(layout[1])
+    return int(np.prod(layout))
+
+
+def _compute(cand, sub, layout) -> _Grid:
+    if layout[0] == CELLS:
+        return _compute_cells(cand, sub, int(layout[1]))
+    if layout[0] == SAMPLES:
+        return _compute_samples(cand, sub, int(layout[1]), int(layout[2]))
+    return _compute_grid(cand, sub, layout)
+
+
+def _box_volume(sub) -> float:
+    return float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
+
+
+def _compiled(cand) -> _Compiled:
+    return _Compiled(Obligation("area", "box", tuple(cand.symbols), {}, (), cand.V, None, functions=cand.functions))
+
+
+def _batched_values(cand, comp, count: int, points_of):
+    """V at the points points_of(flat indices) for flat in 0..count-1, a batch at a time so the
+    points never exist all at once; (V, band) as _Grid takes them (band 0: exact float64)."""
+    if not cand.functions:
+        return np.concatenate([comp.evaluate(points_of(np.arange(i, min(i + BATCH, count))))[0]
+                               for i in range(0, count, BATCH)]), 0.0
+    V = np.concatenate([comp.evaluate(points_of(np.arange(i, min(i + BATCH, count))),
+                                      mlp_dtype=torch.float32)[0].astype(np.float32)
+                        for i in range(0, count, BATCH)])
+    sample = np.linspace(0, count - 1, min(SAMPLE, count)).astype(np.int64)
+    exact = comp.evaluate(points_of(sample))[0]
+    err = float(np.max(np.abs(exact - V[sample].astype(np.float64))))
+    return V, SAFETY * err + 1e-6 * (1.0 + float(np.max(np.abs(exact))))
+
+
+def _compute_cells(cand, sub, side: int) -> _Grid:
+    axes = []
+    for st in sub.states:
+        lo, hi = float(st.lo), float(st.hi)
+        axes.append(lo + (np.arange(side) + 0.5) * ((hi - lo) / side))
+    comp = _compiled(cand)
+    V, band = _batched_values(cand, comp, side ** len(axes), lambda flat: _mesh_points(axes, flat))
+    return _Grid(V, _box_volume(sub), axes, comp if cand.functions else None, band)
+
+
+def _compute_samples(cand, sub, count: int, seed: int) -> _Samples:
+    lo = np.array([float(st.lo) for st in sub.states])
+    hi = np.array([float(st.hi) for st in sub.states])
+    X = lo + (hi - lo) * np.random.default_rng(seed).random((count, len(lo)))
+    comp = _compiled(cand)
+    V, band = _batched_values(cand, comp, count, lambda flat: X[flat])
+    return _Samples(V, _box_volume(sub), X, comp if cand.functions else None, band)
+
+
+def values_at(cand, X: np.ndarray) -> np.ndarray:
+    """V at the points X (rows), in float64: for plots, uncached."""
+    comp = _compiled(cand)
+    return np.concatenate([comp.evaluate(X[i:i + BATCH])[0] for i in range(0, X.shape[0], BATCH)]) \
+        if X.shape[0] else np.zeros(0)
 
 
 def _compute_grid(cand, sub, shape) -> _Grid:
@@ -171,7 +269,10 @@ def sublevel_area(cand, sub, level, shape=DEFAULT_GRID) -> float:
 
 
 def area_table(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> dict[str, float]:
-    return {n: sublevel_area(ctx.candidates[kind][n], ctx.ir.subsystem(n), levels.get(n), shape) for n in levels}
+    """Each subsystem's certified measure (report/measure.py): for 2-D subsystems the grid area
+    above on ``shape``; length, volume or n-volume for the others, so sums are of measures."""
+    from cvnl_lang.report.measure import measure_table
+    return {n: m.value for n, m in measure_table(ctx, kind, levels, shape).items()}
 
 
 def total_area(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> float:

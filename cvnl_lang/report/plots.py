@@ -1,5 +1,6 @@
 """Plots: per subsystem the certified sets (isolated and interconnected) of every candidate, as in
-the paper's Fig. 3, and the convergence of the reach iterations."""
+the paper's Fig. 3 (report/set_plots.py draws each dimension), and the convergence of the reach
+iterations."""
 from __future__ import annotations
 
 import os
@@ -8,10 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cvnl_lang.report.area import _grid_values
-
-COLORS = {"quadratic": "tab:blue", "neural": "tab:red", "polynomial": "tab:green"}
-PLOT_GRID = (301, 661)
+from cvnl_lang.report.set_plots import certified_sets, sets_figure
 
 
 def _save(fig, path: Path) -> list[Path]:
@@ -40,29 +38,9 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
             kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
             final_kind_levels[kind] = st.levels
     for sub in ctx.ir.subsystems:
-        if len(sub.states) != 2:
-            continue
-        n = sub.name
-        fig, ax = plt.subplots(figsize=(4.2, 5.6))
-        for kind, per in outcome.isolated.items():
-            if kind not in ctx.candidates or not per[n].ok:
-                continue
-            V, _vol, axes = _grid_values(ctx.candidates[kind][n], sub, PLOT_GRID)
-            Z = V.reshape(len(axes[0]), len(axes[1])).T
-            col = COLORS.get(kind, "k")
-            ax.contour(axes[0], axes[1], Z, levels=[float(per[n].outer)], colors=[col], linestyles="--")
-            ax.plot([], [], color=col, ls="--", label=f"{kind}, isolated")
-            if kind in final_kind_levels:
-                ax.contour(axes[0], axes[1], Z, levels=[float(final_kind_levels[kind][n])], colors=[col])
-                ax.plot([], [], color=col, label=f"{kind}, interconnected")
-        ax.set_xlim(float(sub.states[0].lo), float(sub.states[0].hi))
-        ax.set_ylim(float(sub.states[1].lo), float(sub.states[1].hi))
-        ax.set_xlabel(f"{n}.{sub.states[0].name}")
-        ax.set_ylabel(f"{n}.{sub.states[1].name}")
-        ax.set_title(f"{ctx.ir.network}: {n}")
-        ax.legend(fontsize=7, loc="lower right")
-        fig.tight_layout()
-        written += _save(fig, plot_dir / f"sets_{n}")
+        sets = certified_sets(outcome, ctx.candidates, sub.name, final_kind_levels)
+        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates)
+        written += _save(fig, plot_dir / f"sets_{sub.name}")
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))
     for st in outcome.steps:
@@ -77,7 +55,8 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
     ax.set_ylabel("level / start level")
     ax.set_yscale("log")
     ax.set_title("reach iterations (Jacobi): inner levels per subsystem")
-    ax.legend(fontsize=7)
+    if ax.get_legend_handles_labels()[0]:  # no certified reach step: nothing to name
+        ax.legend(fontsize=7)
     fig.tight_layout()
     written += _save(fig, plot_dir / "convergence")
     plt.close(fig)

@@ -1,4 +1,8 @@
-"""report.md / report.json: a Table-I-like summary of a verification run."""
+"""report.md / report.json: a Table-I-like summary of a verification run.
+
+Columns are the model's subsystems in its order, whatever their names. The "area" of a row is
+each subsystem's certified measure (report/measure.py): length, area, volume or n-volume by its
+dimension; totals add those measures ("total area" only when every subsystem is 2-D)."""
 from __future__ import annotations
 
 import json
@@ -6,6 +10,7 @@ from pathlib import Path
 
 from cvnl_lang.fsutil import atomic_write_text
 from cvnl_lang.report.area import area_table
+from cvnl_lang.report.measure import measure_name, measure_table
 
 
 def _lv(x):
@@ -41,11 +46,15 @@ def build_report(ctx, outcome) -> dict:
                      "iterations": len(st.detail["chain"].levels) - 1 if st.detail.get("chain") else None,
                      "reason": st.detail.get("reason")})
     final = {n: {"candidate": r["candidate"], "level": _lv(r["level"])} for n, r in outcome.region.items()}
-    final_area = {}
+    final_measures = {}
     for n, r in outcome.region.items():
-        final_area.update(area_table(ctx, r["candidate"], {n: r["level"]}))
-    return {"network": ctx.ir.network, "result": outcome.result, "rows": rows, "final": final,
+        final_measures.update(measure_table(ctx, r["candidate"], {n: r["level"]}))
+    final_area = {n: m.value for n, m in final_measures.items()}
+    dims = {s.name: len(s.states) for s in ctx.ir.subsystems}
+    return {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,
+            "total_label": total_label(dims.values()), "rows": rows, "final": final,
             "final_area": final_area, "final_total_area": sum(final_area.values()),
+            "final_measures": {n: m.to_json() for n, m in final_measures.items()},
             "timings": outcome.timings, "wall_s": outcome.wall_s, "notes": outcome.notes,
             "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits,
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
@@ -53,15 +62,35 @@ def build_report(ctx, outcome) -> dict:
             "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
 
 
+def total_label(dimensions) -> str:
+    """What a sum over the subsystems is: a total area only when all are 2-D."""
+    kinds = {measure_name(d) for d in dimensions}
+    return f"total {kinds.pop()}" if len(kinds) == 1 else "sum of measures"
+
+
+def _caption(rep: dict, names: list[str]) -> str:
+    dims = rep["dimensions"]
+    if all(dims[n] == 2 for n in names):
+        return ("Levels are V_i levels of each step's candidate; area is that of {x in box : V_i(x) <= level} "
+                "on a 1001 x 2201 grid (the measure of the reference table).")
+    parts = ", ".join(f"{n}: {measure_name(dims[n])}" for n in names)
+    return ("Levels are V_i levels of each step's candidate. The certified measure of {x in box : V_i(x) <= level} "
+            f"is its length, area, volume or n-volume by the subsystem's dimension ({parts}); "
+            f"the {rep['total_label']} adds them as numbers. 2-D areas are counted on a 1001 x 2201 grid "
+            "(the measure of the reference table); the final table says how each other measure was obtained.")
+
+
 def render_markdown(rep: dict) -> str:
-    names = list(rep["final"])
+    names = rep["subsystems"]
+    label = rep["total_label"]
     out = [f"# cvnl verification report: {rep['network']}", "", f"**Result: {rep['result']}**", ""]
-    out.append(f"Total certified area (interconnected, final): **{rep['final_total_area']:.2f}**; "
+    summary = "Sum of certified measures" if label == "sum of measures" else "Total certified " + label.split()[-1]
+    out.append(f"{summary} (interconnected, final): **{rep['final_total_area']:.2f}**; "
                f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits, "
                f"{rep['from_cache']} from the answer cache, {rep.get('twinned', 0)} renamed from an identical "
                f"subsystem's, {rep['decided']} decided in this run).")
     out.append("")
-    out.append("| step | ok | scale | total area | wall (s) | " + " | ".join(names) + " |")
+    out.append(f"| step | ok | scale | {label} | wall (s) | " + " | ".join(names) + " |")
     out.append("|---|---|---|---|---|" + "---|" * len(names))
     for r in rep["rows"]:
         lv = " | ".join("–" if r["levels"].get(n) is None else f"{r['levels'][n]:.4g}" for n in names)
@@ -71,17 +100,34 @@ def render_markdown(rep: dict) -> str:
         ok = {True: "yes", False: "no", None: ""}[r.get("ok", True)]
         name = r["step"] + (" (chosen)" if r.get("chosen") else "")
         out.append(f"| {name} | {ok} | {scale} | {area} | {wall} | {lv} |")
-    out += ["", "Levels are V_i levels of each step's candidate; area is that of {x in box : V_i(x) <= level} "
-            "on a 1001 x 2201 grid (the measure of the reference table).", ""]
-    out.append("| subsystem | candidate | level | area |")
-    out.append("|---|---|---|---|")
-    for n in names:
-        f = rep["final"][n]
-        out.append(f"| {n} | {f['candidate']} | {f['level'] if f['level'] is None else format(f['level'], '.6g')} | "
-                   f"{rep['final_area'].get(n, 0.0):.2f} |")
+    out += ["", _caption(rep, names), ""]
+    out += _final_table(rep, names)
     if rep["notes"]:
         out += ["", "Notes:"] + [f"- {n}" for n in rep["notes"]]
     return "\n".join(out) + "\n"
+
+
+def _final_table(rep: dict, names: list[str]) -> list[str]:
+    planar = all(rep["dimensions"][n] == 2 for n in names)  # the reference table's layout
+    if planar:
+        out = ["| subsystem | candidate | level | area |", "|---|---|---|---|"]
+    else:
+        out = ["| subsystem | dim | candidate | level | certified measure | measure of | how |",
+               "|---|---|---|---|---|---|---|"]
+    for n in names:
+        f = rep["final"].get(n, {"candidate": "–", "level": None})
+        level = "–" if f["level"] is None else format(f["level"], ".6g")
+        m = rep["final_measures"].get(n)
+        value = f"{rep['final_area'].get(n, 0.0):.2f}"
+        if planar:
+            out.append(f"| {n} | {f['candidate']} | {level} | {value} |")
+            continue
+        if m is not None and m["stderr"] is not None:
+            value += f" ± {m['stderr']:.2g}"
+        dim = rep["dimensions"][n]
+        out.append(f"| {n} | {dim} | {f['candidate']} | {level} | {value} | {measure_name(dim)} | "
+                   f"{m['method'] if m else '–'} |")
+    return out
 
 
 def write_report(out_dir: Path, rep: dict) -> None:

@@ -1,0 +1,156 @@
+"""One figure of certified sets per subsystem, by its dimension: 1-D sets as intervals (a bar per
+set over the domain), 2-D sets as level curves (the paper's Fig. 3), 3-D and higher as level
+curves on coordinate-plane slices through the origin."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cvnl_lang.report.area import _grid_values, values_at
+
+COLORS = {"quadratic": "tab:blue", "neural": "tab:red", "polynomial": "tab:green"}
+PLOT_GRID = (301, 661)
+LINE_POINTS = 20_001
+SLICE_POINTS = 201
+
+
+@dataclass(frozen=True)
+class CertifiedSet:
+    kind: str       # the candidate
+    role: str       # "isolated" | "interconnected"
+    level: float
+    color: str
+    linestyle: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.kind}, {self.role}"
+
+
+def certified_sets(outcome, candidates, name: str, final_kind_levels: dict) -> list[CertifiedSet]:
+    """Every candidate's isolated set, then its interconnected one where a step certified it."""
+    out = []
+    for kind, per in outcome.isolated.items():
+        if kind not in candidates or not per[name].ok:
+            continue
+        col = COLORS.get(kind, "k")
+        out.append(CertifiedSet(kind, "isolated", float(per[name].outer), col, "--"))
+        if kind in final_kind_levels:
+            out.append(CertifiedSet(kind, "interconnected", float(final_kind_levels[kind][name]), col, "-"))
+    return out
+
+
+def sets_figure(plt, network: str, sub, sets: list[CertifiedSet], candidates):
+    n = len(sub.states)
+    if n == 1:
+        return _interval_figure(plt, network, sub, sets, candidates)
+    if n == 2:
+        return _plane_figure(plt, network, sub, sets, candidates)
+    return _slices_figure(plt, network, sub, sets, candidates)
+
+
+def _contour(ax, x, y, Z, s: CertifiedSet) -> str:
+    """The level curve of s, and its legend label. A level outside the values drawn has no curve
+    (matplotlib would warn): the label then says the set covers the whole plot, or misses it."""
+    lo, hi = float(np.min(Z)), float(np.max(Z))
+    if lo < s.level < hi:
+        ax.contour(x, y, Z, levels=[s.level], colors=[s.color],
+                   linestyles="--" if s.linestyle == "--" else None)
+        return s.label
+    return s.label + (" (covers the whole plot)" if s.level >= hi else " (not in this plot)")
+
+
+def _legend(ax, **kwargs) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
+
+
+def _plane_figure(plt, network, sub, sets, candidates):
+    n = sub.name
+    fig, ax = plt.subplots(figsize=(4.2, 5.6))
+    for s in sets:
+        V, _vol, axes = _grid_values(candidates[s.kind][n], sub, PLOT_GRID)
+        Z = V.reshape(len(axes[0]), len(axes[1])).T
+        label = _contour(ax, axes[0], axes[1], Z, s)
+        ax.plot([], [], color=s.color, ls=s.linestyle, label=label)
+    ax.set_xlim(float(sub.states[0].lo), float(sub.states[0].hi))
+    ax.set_ylim(float(sub.states[1].lo), float(sub.states[1].hi))
+    ax.set_xlabel(f"{n}.{sub.states[0].name}")
+    ax.set_ylabel(f"{n}.{sub.states[1].name}")
+    ax.set_title(f"{network}: {n}")
+    _legend(ax, fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return fig
+
+
+def _runs(x: np.ndarray, inside: np.ndarray) -> list[tuple[float, float]]:
+    """The maximal intervals [start, end] of grid points where inside holds."""
+    edges = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(x[a]), float(x[b])) for a, b in zip(starts, ends)]
+
+
+def _interval_figure(plt, network, sub, sets, candidates):
+    n, st = sub.name, sub.states[0]
+    lo, hi = float(st.lo), float(st.hi)
+    x = np.linspace(lo, hi, LINE_POINTS)
+    values = {}
+    fig, ax = plt.subplots(figsize=(6.0, 1.4 + 0.45 * max(1, len(sets))))
+    rows = list(reversed(sets))  # the first set on top
+    for y, s in enumerate(rows):
+        if s.kind not in values:
+            values[s.kind] = values_at(candidates[s.kind][n], x[:, None])
+        ax.broken_barh([(lo, hi - lo)], (y - 0.35, 0.7), facecolors="0.92", edgecolors="0.6")
+        spans = [(a, b - a) for a, b in _runs(x, values[s.kind] <= s.level)]
+        ax.broken_barh(spans, (y - 0.25, 0.5), facecolors=s.color, alpha=0.45 if s.role == "isolated" else 0.9,
+                       hatch="//" if s.role == "isolated" else None, edgecolors=s.color)
+    ax.set_yticks(range(len(rows)), [s.label for s in rows], fontsize=7)
+    ax.set_ylim(-0.6, max(1, len(rows)) - 0.4)
+    pad = 0.03 * (hi - lo)
+    ax.set_xlim(lo - pad, hi + pad)
+    ax.set_xlabel(f"{n}.{st.name} (grey: the domain [{st.lo}, {st.hi}])")
+    ax.set_title(f"{network}: {n} (1-D: certified intervals)")
+    fig.tight_layout()
+    return fig
+
+
+def _planes(n: int) -> list[tuple[int, int]]:
+    return [(0, 1), (0, 2), (1, 2)] if n == 3 else [(0, 1), (0, 2)]
+
+
+def _slice_points(sub, i: int, j: int):
+    """The SLICE_POINTS^2 points of the (i, j) coordinate plane through the origin (the other
+    coordinates at 0, or the nearest domain bound when 0 is outside the domain)."""
+    anchor = np.array([min(max(0.0, float(st.lo)), float(st.hi)) for st in sub.states])
+    xi = np.linspace(float(sub.states[i].lo), float(sub.states[i].hi), SLICE_POINTS)
+    xj = np.linspace(float(sub.states[j].lo), float(sub.states[j].hi), SLICE_POINTS)
+    A, B = np.meshgrid(xi, xj, indexing="ij")
+    X = np.tile(anchor, (A.size, 1))
+    X[:, i], X[:, j] = A.ravel(), B.ravel()
+    fixed = [f"{st.name} = {anchor[k]:g}" for k, st in enumerate(sub.states) if k not in (i, j)]
+    return xi, xj, X, fixed
+
+
+def _slices_figure(plt, network, sub, sets, candidates):
+    n, dim = sub.name, len(sub.states)
+    planes = _planes(dim)
+    fig, axes = plt.subplots(1, len(planes), figsize=(4.0 * len(planes), 4.6), layout="constrained")
+    for k, (ax, (i, j)) in enumerate(zip(axes, planes)):
+        xi, xj, X, fixed = _slice_points(sub, i, j)
+        values = {}
+        for s in sets:
+            if s.kind not in values:
+                values[s.kind] = values_at(candidates[s.kind][n], X).reshape(len(xi), len(xj)).T
+            label = _contour(ax, xi, xj, values[s.kind], s)
+            if k == 0:
+                ax.plot([], [], color=s.color, ls=s.linestyle, label=label)
+        ax.set_xlim(xi[0], xi[-1])
+        ax.set_ylim(xj[0], xj[-1])
+        ax.set_xlabel(f"{n}.{sub.states[i].name}")
+        ax.set_ylabel(f"{n}.{sub.states[j].name}")
+        ax.set_title("slice " + ", ".join(fixed), fontsize=8)
+    _legend(axes[0], fontsize=7, loc="lower right")
+    which = "the three coordinate planes" if dim == 3 else "the first two coordinate planes"
+    fig.suptitle(f"{network}: {n} ({dim}-D: slices through the origin on {which})", fontsize=9)
+    return fig
