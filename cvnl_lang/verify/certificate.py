@@ -33,7 +33,8 @@ def candidate_json(cand) -> dict:
     if cand.kind == "quadratic":
         P = cand.data["P"]
         return {"P": [[str(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])],
-                "P_float": [[float(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])]}
+                "P_float": [[float(P[i, j]) for j in range(P.shape[1])] for i in range(P.shape[0])],
+                "P_choice": cand.data.get("choice", "")}
     if cand.kind == "neural":
         nf = next(iter(cand.functions.values()))
         return {"network": {"name": nf.name, "inputs": [s.name for s in nf.inputs], **nf.to_json()}}

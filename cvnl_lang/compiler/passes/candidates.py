@@ -39,7 +39,8 @@ def quadratic_candidate(der, sub_name: str) -> Candidate:
     x = sp.Matrix(sd.symbols)
     V = sp.expand((x.T * sd.P * x)[0, 0])
     grad = [sp.expand(v) for v in (2 * sd.P * x)]
-    return Candidate(sub_name, "quadratic", V, grad, {}, {"P": sd.P}, tuple(sd.symbols))
+    return Candidate(sub_name, "quadratic", V, grad, {}, {"P": sd.P, "choice": getattr(sd, "choice", "")},
+                     tuple(sd.symbols))
 
 
 def neural_function_name(sub_name: str) -> str:

@@ -64,6 +64,7 @@ class SubsystemDerivation:
     lam_min_Q_enclosure: Enclosure
     g: sp.Matrix            # f - A x
     Dg: sp.Matrix           # Jacobian of g
+    choice: str = "Q from the model"   # how P was chosen (the model's Q, or network_p.py)
 
     @property
     def V(self) -> sp.Expr:
@@ -173,9 +174,14 @@ def _is_rational_matrix(M: sp.Matrix) -> bool:
     return all(isinstance(v, sp.Rational) for v in M)
 
 
-def _q_matrix(ir: SystemIR, name: str, n: int, bag: DiagnosticBag) -> sp.Matrix | None:
+AUTO_Q = "network"   # no Q in the model: P_i chosen for the network (network_p.py)
+
+
+def _q_matrix(ir: SystemIR, name: str, n: int, bag: DiagnosticBag) -> sp.Matrix | str | None:
     ly = ir.lyapunov_for(name, "quadratic")
-    spec = "identity" if ly is None else ly.settings.get("Q", "identity")
+    spec = AUTO_Q if ly is None else ly.settings.get("Q", AUTO_Q)
+    if spec == AUTO_Q:
+        return AUTO_Q
     span = ly.span if ly is not None else ir.subsystem(name).span
     if spec == "identity":
         return sp.eye(n)
@@ -193,7 +199,9 @@ def _q_matrix(ir: SystemIR, name: str, n: int, bag: DiagnosticBag) -> sp.Matrix 
 
 
 # ---------------------------------------------------------------- the pass
-def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag) -> SubsystemDerivation | None:
+def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag, fraction: float | None = None
+                     ) -> SubsystemDerivation | None:
+    """``fraction``: for a subsystem whose model gives no Q, the shift of network_p.py (None: 0)."""
     from scipy.linalg import solve_continuous_lyapunov
 
     sub = ir.subsystem(name)
@@ -216,6 +224,18 @@ def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag) -> SubsystemDe
     if Q is None:
         return None
     A_float = np.array(A.tolist(), dtype=float)
+    choice = "Q from the model"
+    if isinstance(Q, str):
+        from cvnl_lang.compiler.passes.network_p import shift_for
+        alpha = shift_for(A, fraction or 0.0) if np.all(np.linalg.eigvals(A_float).real < 0) else Fraction(0)
+        shifted = A + sp.Rational(alpha.numerator, alpha.denominator) * sp.eye(len(x))
+        P = solve_lyapunov_exact(shifted, sp.eye(len(x)))
+        if P is not None and alpha > 0:
+            Q = sp.eye(len(x)) + 2 * sp.Rational(alpha.numerator, alpha.denominator) * P
+            choice = (f"chosen for the network: (A + alpha I)'P + P(A + alpha I) = -I with alpha = {alpha} "
+                      f"({fraction:g} of -max Re eig(A)), so Q = I + 2 alpha P")
+        else:
+            Q, choice = sp.eye(len(x)), "Q = identity (no Q in the model)"
     P = solve_lyapunov_exact(A, Q)
     if P is None or not is_positive_definite_exact(P):
         eig = ", ".join(f"{v:.6g}" for v in np.linalg.eigvals(A_float))
@@ -239,7 +259,7 @@ def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag) -> SubsystemDe
         name=name, symbols=x, f=f, A=A, Q=Q, P=P, P_float=P_float, residual_exact=residual_exact,
         residual_float=residual_float, lam_min_P=float(ev_P[0]), lam_max_P=float(ev_P[-1]),
         lam_min_Q=float(np.linalg.eigvalsh(Q_float)[0]), lam_min_P_enclosure=lmin_P, lam_max_P_enclosure=lmax_P,
-        lam_min_Q_enclosure=lmin_Q, g=g, Dg=Dg)
+        lam_min_Q_enclosure=lmin_Q, g=g, Dg=Dg, choice=choice)
 
 
 def derive_coupling(ir: SystemIR, target: str, source: str) -> CouplingDerivation:
@@ -257,15 +277,37 @@ def derive_coupling(ir: SystemIR, target: str, source: str) -> CouplingDerivatio
 def derive(ir: SystemIR) -> "Derivation":
     """Derive every subsystem and coupling; raises ModelError (all diagnostics together) if any subsystem fails."""
     bag = DiagnosticBag()
-    subs: dict[str, SubsystemDerivation] = {}
-    for s in ir.subsystems:
-        d = derive_subsystem(ir, s.name, bag)
-        if d is not None:
-            subs[s.name] = d
-    bag.raise_if_errors()
     pairs = []
     for c in ir.couplings:
         if (c.target, c.source) not in pairs:
             pairs.append((c.target, c.source))
     cps = {p: derive_coupling(ir, *p) for p in pairs}
+    fraction = _network_fraction(ir, cps)
+    subs: dict[str, SubsystemDerivation] = {}
+    for s in ir.subsystems:
+        d = derive_subsystem(ir, s.name, bag, fraction)
+        if d is not None:
+            subs[s.name] = d
+    bag.raise_if_errors()
     return Derivation(ir.network, subs, cps)
+
+
+def _network_fraction(ir: SystemIR, cps: dict) -> float | None:
+    """network_p.py's shift for the subsystems without a Q (None when every subsystem has one)."""
+    auto = [s.name for s in ir.subsystems if _q_matrix(ir, s.name, len(s.states), DiagnosticBag()) == AUTO_Q]
+    if not auto:
+        return None
+    from cvnl_lang.compiler.passes.network_p import choose_fraction
+    A, sizes = {}, {}
+    for s in ir.subsystems:
+        x = subsystem_symbols(s)
+        A[s.name] = subsystem_field(s).jacobian(x).subs({v: 0 for v in x})
+        sizes[s.name] = len(x)
+        if not _is_rational_matrix(A[s.name]) or not np.all(
+                np.linalg.eigvals(np.array(A[s.name].tolist(), dtype=float)).real < 0):
+            return None   # derive_subsystem reports it
+    DG0 = {p: np.array(cd.DG.subs({v: 0 for v in cd.variables}).tolist(), dtype=float) for p, cd in cps.items()}
+    try:
+        return choose_fraction(A, DG0, sizes)[0]
+    except (TypeError, ValueError):
+        return None
