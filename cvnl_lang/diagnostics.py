@@ -63,13 +63,30 @@ class Diagnostic:
                 if 1 <= self.span.line <= len(lines):
                     src = lines[self.span.line - 1]
                     end = self.span.end_col if self.span.end_line == self.span.line else len(src) + 1
-                    width = max(1, end - self.span.col)
+                    src, col, end = _source_window(src, self.span.col, end)
+                    width = max(1, end - col)
                     out.append(f"  {self.span.line:>4} | {src}")
-                    out.append("       | " + " " * (self.span.col - 1) + "^" * width)
+                    out.append("       | " + " " * (col - 1) + "^" * width)
         out.extend(f"  = note: {n}" for n in self.notes)
         if self.hint:
             out.append(f"  = help: {self.hint}")
         return "\n".join(out)
+
+
+MAX_SHOWN_SOURCE = 160  # a generated or hostile file can have a line of megabytes
+
+
+def _source_window(src: str, col: int, end: int) -> tuple[str, int, int]:
+    """The part of a long source line around the span, with `...` where it is cut, and the
+    span's columns in that part."""
+    if len(src) <= MAX_SHOWN_SOURCE:
+        return src, col, end
+    left = max(0, col - 1 - MAX_SHOWN_SOURCE // 4)
+    right = min(len(src), left + MAX_SHOWN_SOURCE)
+    head = "..." if left > 0 else ""
+    tail = "..." if right < len(src) else ""
+    shift = len(head) - left
+    return head + src[left:right] + tail, col + shift, min(end, right + 1) + shift
 
 
 def _read_source(path: str) -> str | None:

@@ -60,7 +60,10 @@ def test_case_files_cover_every_static_check_of_the_issue():
                  # type errors, self-coupling, division by zero, cross-subsystem equation, settings,
                  # steps, polynomial candidates, unknown candidate kind
                  "E103", "E106", "E107", "E208", "E209", "E210", "E211", "E212", "E305", "E306", "E308",
-                 "E310"):
+                 "E310",
+                 # limits: a name too long, numbers out of range, exponents and degrees too large,
+                 # lowered expressions too deep
+                 "E007", "E214", "E215"):
         assert code in codes, code
 
 

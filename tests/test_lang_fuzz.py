@@ -1,7 +1,8 @@
 """Fuzzing the front end: random mutations of the shipped .net files and random token streams
 must give exit 0 or 3 from `cvnlc check` / `cvnlc fmt`, never an internal error or a traceback.
 
-Size: CVNL_FUZZ_SCALE (default 1.0 = 10,000 inputs in all). Inputs run in-process through
+Size: CVNL_FUZZ_SCALE (default 1.0 = 10,000 inputs in all); the last test checks the count of
+inputs that actually ran. Inputs run in-process through
 `cvnl_lang.cli.main`. For speed the test registers only the subcommands it fuzzes (check, fmt)
 in the argument parser: building all ten argparse subparsers per call would cost more than the
 front end itself; the dispatch and exception mapping of `main` are unchanged.
@@ -14,11 +15,15 @@ import os
 import random
 from pathlib import Path
 
+import pytest
+
 from cvnl_lang import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 SCALE = float(os.environ.get("CVNL_FUZZ_SCALE", "1.0"))
 TOTAL = max(1, int(10_000 * SCALE))
+# inputs actually run through the CLI, per fuzz test, counted where each input runs
+RAN: dict[str, int] = {}
 SEEDS = sorted((ROOT / "examples").rglob("*.net")) + sorted((ROOT / "cvnl_lang/stdlib").glob("*.net")) + [
     ROOT / "tests/lang_cases/templates_ok.net"]
 
@@ -85,16 +90,18 @@ def _token_stream(rng: random.Random) -> str:
     return " ".join(rng.choice(TOKENS) for _ in range(n))
 
 
-def _check_all(inputs, tmp_path: Path, monkeypatch, command="check") -> dict[int, int]:
+def _check_all(inputs, tmp_path: Path, monkeypatch, name: str, command="check") -> dict[int, int]:
     monkeypatch.setattr(cli, "build_parser", _fast_parser)
     # the mutated file lives next to copies of the example directories so relative imports resolve
     path = tmp_path / "fuzz.net"
     codes: dict[int, int] = {}
+    RAN[name] = 0
     for k, text in enumerate(inputs):
         path.write_text(text, encoding="utf-8", errors="surrogateescape")
         out, err = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
             rc = cli.main([command, str(path)] if command == "fmt" else ["check", str(path)])
+        RAN[name] += 1
         codes[rc] = codes.get(rc, 0) + 1
         assert rc in (0, 3), f"input #{k} gave exit {rc}:\n{text}\n---\n{err.getvalue()[-2000:]}"
         assert "Traceback" not in err.getvalue() and "internal error" not in err.getvalue(), text
@@ -106,16 +113,16 @@ def test_fuzzed_mutations_of_the_examples(tmp_path, monkeypatch):
     texts, weights = _seeds()
     n = TOTAL * 6 // 10
     inputs = [_mutate(rng.choices(texts, weights)[0], rng) for _ in range(n)]
-    codes = _check_all(inputs, tmp_path, monkeypatch)
-    assert sum(codes.values()) == n
+    codes = _check_all(inputs, tmp_path, monkeypatch, "mutations")
+    assert RAN["mutations"] == n
     assert codes.get(3, 0) > 0 and codes.get(0, 0) > 0  # both outcomes are exercised
 
 
 def test_fuzzed_token_streams(tmp_path, monkeypatch):
     rng = random.Random(7)
     n = TOTAL * 3 // 10
-    codes = _check_all([_token_stream(rng) for _ in range(n)], tmp_path, monkeypatch)
-    assert sum(codes.values()) == n
+    _check_all([_token_stream(rng) for _ in range(n)], tmp_path, monkeypatch, "token streams")
+    assert RAN["token streams"] == n
 
 
 def test_fuzzed_fmt(tmp_path, monkeypatch):
@@ -123,10 +130,15 @@ def test_fuzzed_fmt(tmp_path, monkeypatch):
     texts, weights = _seeds()
     n = TOTAL - TOTAL * 6 // 10 - TOTAL * 3 // 10
     inputs = [_mutate(rng.choices(texts, weights)[0], rng) if k % 2 else _token_stream(rng) for k in range(n)]
-    codes = _check_all(inputs, tmp_path, monkeypatch, command="fmt")
-    assert sum(codes.values()) == n
+    _check_all(inputs, tmp_path, monkeypatch, "fmt", command="fmt")
+    assert RAN["fmt"] == n
 
 
 def test_the_fuzz_size_is_as_asked():
+    """Runs after the three fuzz tests above (pytest keeps file order): the inputs they ran."""
+    if set(RAN) != {"mutations", "token streams", "fmt"}:
+        pytest.skip("the fuzz tests did not all run in this session")
+    ran = sum(RAN.values())
+    assert ran == TOTAL
     if SCALE >= 1.0:
-        assert TOTAL >= 10_000
+        assert ran >= 10_000

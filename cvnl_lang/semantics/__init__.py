@@ -4,8 +4,9 @@
     check_model(path) -> (SystemIR | None, [Diagnostic])
 
 Stages: parse (E0xx) -> imports and templates (E1xx) -> instantiation, names, couplings, domains
-(E1xx/E2xx) -> Lyapunov specs and strategy (E3xx) -> origin checks (E204/E205). Each stage reports
-every error it finds; the next stage runs only if the previous one had none.
+(E1xx/E2xx) -> size and degree of the lowered expressions (E214/E215) -> Lyapunov specs and
+strategy (E3xx) -> origin checks (E204/E205). Each stage reports every error it finds; the next
+stage runs only if the previous one had none.
 Imports only lark and the pure-Python IR (sympy only in the rare origin check that needs it).
 """
 from __future__ import annotations
@@ -49,7 +50,7 @@ def load_model(path: str | Path) -> ir.SystemIR:
 
 
 def lower_module(model, bag: DiagnosticBag) -> ir.SystemIR:
-    from cvnl_lang.semantics.checks import check_origin
+    from cvnl_lang.semantics.checks import check_limits, check_origin
     from cvnl_lang.semantics.expressions import EvalError
     from cvnl_lang.semantics.lyapunov import lower_lyapunov
     from cvnl_lang.semantics.model import NetworkBuilder
@@ -66,6 +67,11 @@ def lower_module(model, bag: DiagnosticBag) -> ir.SystemIR:
         bag.error("E102", f"a second network `{extra.name}`: one network per file", extra.span)
     net = nets[0]
     built = NetworkBuilder(model, bag).build(net)
+    if not built.subsystems and not bag.has_errors:
+        bag.error("E203", f"network `{net.name}` declares no subsystems", net.span,
+                  hint="add `subsystem NAME { ... }` or `subsystem NAME = Template(...)`")
+    _raise(bag)
+    check_limits(built.subsystems, built.couplings, bag, built.eq_spans)
     _raise(bag)
 
     subsystems = {s.name: s for s in built.subsystems}

@@ -29,6 +29,7 @@ def loop_bindings(f: ast.For, scope: Scope) -> list[dict[str, Value]]:
         hi = as_int(evaluate(src.hi, scope), src.hi.span, scope, "a range bound")
         if hi - lo + 1 > MAX_LOOP_ITERATIONS:
             raise scope.error("E209", f"loop over more than {MAX_LOOP_ITERATIONS} values", src.span)
+        scope.expansions.spend(max(0, hi - lo + 1), src.span, scope)
         return [{f.vars[0]: num(k)} for k in range(lo, hi + 1)]
     e = src.expr
     if isinstance(e, ast.Call) and e.fn == "nonzeros":
@@ -48,10 +49,12 @@ def loop_bindings(f: ast.For, scope: Scope) -> list[dict[str, Value]]:
                     if len(f.vars) == 3:
                         b[f.vars[2]] = c
                     out.append(b)
+        scope.expansions.spend(len(out), src.span, scope)
         return out
     v = evaluate(e, scope)
     if not isinstance(v, ListVal):
         raise scope.error("E209", "a for loop runs over a range a..b, a list or nonzeros(M)", src.span)
+    scope.expansions.spend(len(v.items), src.span, scope)
     out = []
     for item in v.items:
         if len(f.vars) == 1:

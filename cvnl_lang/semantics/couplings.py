@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.syntax import ast
-from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, evaluate, resolve_lvalue
+from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, define_param, evaluate, resolve_lvalue
 from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
 from cvnl_lang.semantics.values import ListVal
 
@@ -38,7 +38,7 @@ class CouplingLowering:
                               hint=_suggest(s.template, cps) or (f"coupling templates: {', '.join(sorted(cps))}" if cps
                                                                   else "import couplings"))
         tpl = ref.template
-        inner = Scope(self.bag, subsystems=subsystems, coupling=(target, source),
+        inner = Scope(self.bag, subsystems=subsystems, coupling=(target, source), expansions=scope.expansions,
                       notes=note(s.span, f"coupling {target} <- {source} = {tpl.name}(...)"))
         if bind_arguments(tpl, s.args, scope, inner, s.span) is None:
             return
@@ -50,9 +50,7 @@ class CouplingLowering:
                 if isinstance(st, ast.Der):
                     self._coupling_term(st, scope, target, source, span)
                 elif isinstance(st, ast.Param):
-                    if st.name in scope.values:
-                        raise scope.error("E102", f"`{st.name}` is already defined", st.span)
-                    scope.values[st.name] = evaluate(st.value, scope)
+                    define_param(st, scope)
                 elif isinstance(st, ast.For):
                     for b in loop_bindings(st, scope):
                         self._coupling_body(st.body, bind_loop(scope, b, st.span), target, source, span)

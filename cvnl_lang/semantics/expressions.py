@@ -7,21 +7,44 @@ checked; an error is reported to the bag and aborts only the current statement (
 from __future__ import annotations
 
 import difflib
+import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import DiagnosticBag, Span
 from cvnl_lang.syntax import ast
-from cvnl_lang.semantics.values import (Const, ListVal, Sym, Value, exact_call, exact_pow, literal_value,
-                                        negate_num_text)
+from cvnl_lang.syntax.parser import MAX_NAME_LENGTH
+from cvnl_lang.semantics.values import (MAX_EXPONENT, Const, ListVal, Sym, Value, approx, approx_apply,
+                                        const_problem, exact_call, exact_pow, literal_problem, literal_value,
+                                        negate_num_text, value_text)
 
 MAX_SUM_TERMS = 10_000
+# Loops and sums nest, so their sizes multiply: each one's own limit (MAX_SUM_TERMS,
+# binding.MAX_LOOP_ITERATIONS) does not bound the work. The shipped models expand fewer than 100
+# loop iterations and sum terms; a generated network of 10,000 subsystems about 40,000.
+MAX_EXPANSIONS = 250_000
 BUILTIN_CONST_FUNCS = ("len",)
 
 
 class EvalError(Exception):
     """The current statement has an error (already reported); skip the rest of it."""
+
+
+@dataclass
+class Expansions:
+    """Loop iterations and sum terms expanded so far in one model, shared by all its scopes."""
+    count: int = 0
+    exceeded: bool = False
+
+    def spend(self, n: int, span: Span | None, scope: "Scope") -> None:
+        if self.exceeded:
+            raise EvalError("expansion limit (reported once)")
+        self.count += n
+        if self.count > MAX_EXPANSIONS:
+            self.exceeded = True
+            raise scope.error("E215", f"the model expands more than {MAX_EXPANSIONS:,} loop iterations and sum "
+                              "terms in all", span, hint="nested loops and sums multiply their sizes")
 
 
 def indexed_name(base: str, indices: list[int]) -> str:
@@ -40,10 +63,12 @@ class Scope:
     coupling: tuple[str, str] | None = None                       # (target, source) IR names
     state_params: dict[str, tuple[str, Span | None]] = field(default_factory=dict)
     notes: tuple[str, ...] = ()                                   # "in instantiation of ..." context
+    failed: frozenset[str] = frozenset()                          # params whose definition had an error
+    expansions: Expansions = field(default_factory=Expansions)    # shared by every scope of a model
 
     def child(self, **updates) -> "Scope":
         s = Scope(self.bag, dict(self.values), self.states, self.subsystems, self.coupling,
-                  dict(self.state_params), self.notes)
+                  dict(self.state_params), self.notes, self.failed, self.expansions)
         for k, v in updates.items():
             setattr(s, k, v)
         return s
@@ -94,7 +119,11 @@ def resolve_lvalue(lv: ast.LValue, scope: Scope) -> str:
         if n < 0:
             raise scope.error("E209", "an index in a name must be a non-negative integer", i.span)
         idx.append(n)
-    return indexed_name(lv.name, idx)
+    name = indexed_name(lv.name, idx)
+    if len(name) > MAX_NAME_LENGTH:
+        raise scope.error("E007", f"the name `{name[:MAX_NAME_LENGTH]}...` has {len(name):,} characters with its "
+                          f"indices: names are limited to {MAX_NAME_LENGTH}", lv.span)
+    return name
 
 
 def require_const(v: Value, span: Span | None, scope: Scope, what: str) -> Const:
@@ -114,40 +143,26 @@ def _scalar(v: Value, span: Span | None, scope: Scope) -> Const | Sym:
 
 def evaluate(e, scope: Scope) -> Value:
     if isinstance(e, ast.Number):
-        v = literal_value(e.text)
-        if v is None:
-            raise scope.error("E209", f"number {e.text} is out of range", e.span)
-        return Const(ir.Num(e.text), v)
+        problem = literal_problem(e.text)
+        if problem is not None:
+            raise scope.error("E214", problem, e.span)
+        return Const(ir.Num(e.text), literal_value(e.text))
     if isinstance(e, ast.Name):
         return _name(e, scope)
     if isinstance(e, ast.Neg):
         a = _scalar(evaluate(e.arg, scope), e.arg.span, scope)
         if isinstance(a, Const):
+            value = -a.value if a.value is not None else None
+            approx_value = -a.approx if a.approx is not None else None
             if isinstance(a.expr, ir.Num):  # fold the sign into the literal: -0.04 stays exact text
-                return Const(ir.Num(negate_num_text(a.expr.text)), -a.value if a.value is not None else None)
-            return Const(ir.Bin("*", ir.Num("-1"), a.expr), -a.value if a.value is not None else None)
+                return Const(ir.Num(negate_num_text(a.expr.text)), value, approx_value)
+            return Const(ir.Bin("*", ir.Num("-1"), a.expr), value, approx_value)
         # -e is lowered as (-1) * e: one shape for negation, the one sympy uses too
         return Sym(ir.Bin("*", ir.Num("-1"), a.expr))
     if isinstance(e, ast.Binary):
-        a = _scalar(evaluate(e.left, scope), e.left.span, scope)
-        b = _scalar(evaluate(e.right, scope), e.right.span, scope)
-        tree = ir.Bin(e.op, a.expr, b.expr)
-        if isinstance(a, Const) and isinstance(b, Const):
-            return Const(tree, _const_bin(e, a.value, b.value, scope))
-        return Sym(tree)
+        return _chain(e, scope)
     if isinstance(e, ast.Power):
-        a = _scalar(evaluate(e.base, scope), e.base.span, scope)
-        b = _scalar(evaluate(e.exponent, scope), e.exponent.span, scope)
-        tree = ir.Pow(a.expr, b.expr)
-        if isinstance(a, Const) and isinstance(b, Const):
-            val = None
-            if a.value is not None and b.value is not None:
-                try:
-                    val = exact_pow(a.value, b.value)
-                except ZeroDivisionError:
-                    raise scope.error("E211", "0 raised to a negative power", e.span) from None
-            return Const(tree, val)
-        return Sym(tree)
+        return _power(e, scope)
     if isinstance(e, ast.Call):
         return _call(e, scope)
     if isinstance(e, ast.Index):
@@ -157,33 +172,176 @@ def evaluate(e, scope: Scope) -> Value:
     if isinstance(e, ast.SumOver):
         return _sum(e, scope)
     if isinstance(e, ast.ListLiteral):
-        items = []
-        for it in e.items:
-            v = evaluate(it, scope)
-            if isinstance(v, Sym):
-                raise scope.error("E209", "list items must be constants", it.span)
-            items.append(v)
-        return ListVal(tuple(items))
+        return _list(e, scope)
     if isinstance(e, ast.String):
         raise scope.error("E209", "a string is not a value here", e.span)
     raise scope.error("E209", "unsupported expression", getattr(e, "span", None))
 
 
-def _const_bin(e: ast.Binary, a: Fraction | None, b: Fraction | None, scope: Scope) -> Fraction | None:
+def _checked(c: Const, span: Span | None, scope: Scope) -> Const:
+    problem = const_problem(c)
+    if problem is None:
+        return c
+    if c.value is None and c.approx is not None and math.isnan(c.approx):  # undefined, not too large
+        raise scope.error("E211", problem, span)
+    raise scope.error("E214", problem, span)
+
+
+def _chain(e: ast.Binary, scope: Scope) -> Value:
+    """`t0 o1 t1 o2 t2 ...` (one precedence level), evaluated without recursing along the chain.
+
+    Up to ast.CHAIN_AS_WRITTEN operands lower as written, left to right; a longer chain lowers to
+    a balanced tree of the same value (and the same points where it is undefined), so the depth
+    of the lowered expression, which every later pass walks recursively, grows only logarithmically."""
+    first, links = ast.chain(e)
+    operands = [_scalar(evaluate(first, scope), first.span, scope)]
+    for link in links:
+        operands.append(_scalar(evaluate(link.right, scope), link.right.span, scope))
+        if link.op == "/" and isinstance(operands[-1], Const) and operands[-1].value == 0:
+            raise scope.error("E211", "division by zero", link.span)
+    ops = [link.op for link in links]
+    spans = [link.span for link in links]
+    if ast.op_group(e.op) == "sum":
+        return _balanced(operands, ops, spans, scope)
+    if len(operands) <= ast.CHAIN_AS_WRITTEN:
+        return _as_written(operands, ops, spans, scope)
+    # a long product: t0 * (the factors after `*`) / (the factors after `/`), each a balanced tree
+    numerator = [operands[0]] + [v for o, v in zip(ops, operands[1:]) if o == "*"]
+    denominator = [v for o, v in zip(ops, operands[1:]) if o == "/"]
+    num = _product(numerator, e.span, scope)
+    return _combine("/", num, _product(denominator, e.span, scope), e.span, scope) if denominator else num
+
+
+def _product(factors: list, span: Span | None, scope: Scope) -> Value:
+    if len(factors) == 1:
+        return factors[0]
+    m = len(factors) // 2
+    return _combine("*", _product(factors[:m], span, scope), _product(factors[m:], span, scope), span, scope)
+
+
+def _as_written(operands: list, ops: list[str], spans: list, scope: Scope) -> Value:
+    total = operands[0]
+    for op, v, span in zip(ops, operands[1:], spans):
+        total = _combine(op, total, v, span, scope)
+    return total
+
+
+_FLIP = {"+": "-", "-": "+"}
+
+
+def _balanced(operands: list, ops: list[str], spans: list, scope: Scope) -> Value:
+    """t0 o1 t1 ... with o in {+, -}: as written when short, else split in the middle into
+    L o_m (t_m o' ...), the operators after a `-` flipped so the value is the same."""
+    if len(operands) <= ast.CHAIN_AS_WRITTEN:
+        return _as_written(operands, ops, spans, scope)
+    m = len(operands) // 2
+    left = _balanced(operands[:m], ops[:m - 1], spans[:m - 1], scope)
+    split = ops[m - 1]
+    rest = ops[m:] if split != "-" else [_FLIP[o] for o in ops[m:]]
+    right = _balanced(operands[m:], rest, spans[m:], scope)
+    return _combine(split, left, right, spans[m - 1], scope)
+
+
+def _combine(op: str, a: Const | Sym, b: Const | Sym, span: Span | None, scope: Scope) -> Value:
+    tree = ir.Bin(op, a.expr, b.expr)
+    if isinstance(a, Const) and isinstance(b, Const):
+        value = _const_bin(op, a.value, b.value, span, scope)
+        return _checked(Const(tree, value, approx_apply(op, approx(a), approx(b)) if value is None else None),
+                        span, scope)
+    return Sym(tree)
+
+
+def _const_bin(op: str, a: Fraction | None, b: Fraction | None, span: Span | None,
+               scope: Scope) -> Fraction | None:
     if a is None or b is None:
         return None
-    if e.op == "/" and b == 0:
-        raise scope.error("E211", "division by zero", e.span)
+    if op == "/" and b == 0:
+        raise scope.error("E211", "division by zero", span)
     big = max(a.numerator.bit_length(), a.denominator.bit_length(), b.numerator.bit_length(),
               b.denominator.bit_length())
     if big > 4096:
         return None
-    return {"+": a + b, "-": a - b, "*": a * b}.get(e.op) if e.op != "/" else a / b
+    return {"+": a + b, "-": a - b, "*": a * b}.get(op) if op != "/" else a / b
+
+
+def _power(e: ast.Power, scope: Scope) -> Value:
+    a = _scalar(evaluate(e.base, scope), e.base.span, scope)
+    b = _scalar(evaluate(e.exponent, scope), e.exponent.span, scope)
+    if isinstance(b, Const):
+        size = abs(b.value) if b.value is not None else (abs(b.approx) if b.approx is not None else None)
+        if size is not None and not size <= MAX_EXPONENT:
+            shown = value_text(b) if b.value is not None and len(value_text(b)) <= 40 else "this"
+            raise scope.error("E214", f"exponent {shown} is too large: a constant exponent is at most "
+                              f"{MAX_EXPONENT} in magnitude", e.exponent.span,
+                              hint="a power x^n is expanded into n factors by the verifier")
+    tree = ir.Pow(a.expr, b.expr)
+    if isinstance(a, Const) and isinstance(b, Const):
+        val = None
+        if a.value is not None and b.value is not None:
+            try:
+                val = exact_pow(a.value, b.value)
+            except ZeroDivisionError:
+                raise scope.error("E211", "0 raised to a negative power", e.span) from None
+        return _checked(Const(tree, val, approx_apply("^", approx(a), approx(b)) if val is None else None),
+                        e.span, scope)
+    return Sym(tree)
+
+
+def _list(e: ast.ListLiteral, scope: Scope) -> ListVal:
+    items = []
+    for it in e.items:
+        v = evaluate(it, scope)
+        if isinstance(v, Sym):
+            raise scope.error("E209", "list items must be constants", it.span)
+        items.append(v)
+    shapes = [_shape(v) for v in items]
+    if any(sh is not None for sh in shapes):
+        # a list of lists is a matrix (or a list of tuples): every row the same length
+        for k, (it, sh) in enumerate(zip(e.items, shapes)):
+            if sh != shapes[0]:
+                raise scope.error("E209", f"ragged matrix: row {k + 1} is {_shape_text(sh)}, "
+                                  f"row 1 is {_shape_text(shapes[0])}", it.span,
+                                  hint="every row of a list of lists must have the same length")
+    return ListVal(tuple(items))
+
+
+def _shape(v: Value) -> tuple[int, ...] | None:
+    """(rows, columns, ...) of a list (lists inside are rectangular: checked when they were
+    made); None for a number."""
+    dims = []
+    while isinstance(v, ListVal):
+        dims.append(len(v.items))
+        if not v.items:
+            break
+        v = v.items[0]
+    return tuple(dims) if dims else None
+
+
+def _shape_text(shape: tuple[int, ...] | None) -> str:
+    if shape is None:
+        return "a number"
+    if len(shape) == 1:
+        return f"a list of {shape[0]}"
+    return "a " + "x".join(str(d) for d in shape) + " list"
+
+
+def define_param(p: ast.Param, scope: Scope) -> None:
+    """`param name = value`; a definition with an error leaves the name failed, so that its uses
+    are skipped quietly instead of each reporting an unknown name."""
+    if p.name in scope.values:
+        raise scope.error("E102", f"`{p.name}` is already defined", p.span)
+    try:
+        scope.values[p.name] = evaluate(p.value, scope)
+    except EvalError:
+        scope.failed = scope.failed | {p.name}
+        raise
 
 
 def _name(e: ast.Name, scope: Scope) -> Value:
     if e.id in scope.values:
         return scope.values[e.id]
+    if e.id in scope.failed:
+        raise EvalError(f"`{e.id}` failed to evaluate (reported at its definition)")
     if scope.states is not None and e.id in scope.states:
         return Sym(ir.Var(scope.states[e.id], e.id))
     if scope.subsystems is not None and (e.id in scope.subsystems or e.id in ("target", "source")):
@@ -218,7 +376,7 @@ def _call(e: ast.Call, scope: Scope) -> Value:
                 val = exact_call(e.fn, a.value)
             except ZeroDivisionError as z:
                 raise scope.error("E211", f"{e.fn}() is undefined here: {z}", e.span) from None
-        return Const(tree, val)
+        return _checked(Const(tree, val, approx_apply(e.fn, approx(a)) if val is None else None), e.span, scope)
     return Sym(tree)
 
 
@@ -282,6 +440,7 @@ def _sum(e: ast.SumOver, scope: Scope) -> Value:
     hi = as_int(evaluate(e.hi, scope), e.hi.span, scope, "a sum bound")
     if hi - lo + 1 > MAX_SUM_TERMS:
         raise scope.error("E209", f"sum over more than {MAX_SUM_TERMS} terms", e.span)
+    scope.expansions.spend(max(0, hi - lo + 1), e.span, scope)
     terms = []
     for k in range(lo, hi + 1):
         inner = scope.child()
@@ -289,13 +448,15 @@ def _sum(e: ast.SumOver, scope: Scope) -> Value:
         terms.append(_scalar(evaluate(e.body, inner), e.body.span, scope))
     if not terms:
         return Const(ir.Num("0"), Fraction(0))
-    return _add_all(terms)
+    total = _add_all(terms)
+    return _checked(total, e.span, scope) if isinstance(total, Const) else total
 
 
 def _add2(a, b):
     tree = ir.Bin("+", a.expr, b.expr)
     if isinstance(a, Const) and isinstance(b, Const):
-        return Const(tree, (a.value + b.value) if a.value is not None and b.value is not None else None)
+        value = (a.value + b.value) if a.value is not None and b.value is not None else None
+        return Const(tree, value, approx_apply("+", approx(a), approx(b)) if value is None else None)
     return Sym(tree)
 
 

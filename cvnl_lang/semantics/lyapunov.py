@@ -15,7 +15,7 @@ from cvnl_lang.semantics import settings as S
 from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, evaluate
 from cvnl_lang.semantics.polynomial import NotPolynomial, expand
 from cvnl_lang.semantics.values import fraction_text, value_text
-from cvnl_lang.semantics.weights import weight_shapes_problem
+from cvnl_lang.semantics.weights import weight_shapes_problem, weight_values_problem
 
 KINDS = ("quadratic", "neural", "polynomial", "weights", "sos")
 ACTIVATIONS = ("tanh", "sigmoid")
@@ -56,7 +56,9 @@ def lower_lyapunov(spec: ast.Lyapunov, scope: Scope, subsystems: dict[str, ir.Su
 def _quadratic(spec, scope, subs, model_dir):
     es = S.entries(spec.settings, scope, {"Q": "value"}, "lyapunov quadratic")
     q = es.get("Q")
-    if q is None or (isinstance(q.value, ast.Name) and q.value.id == "identity"):
+    if q is None:   # P_i is then chosen for the network (compiler/passes/network_p.py)
+        return [ir.LyapunovIR("quadratic", tuple(s.name for s in subs), {}, spec.span)]
+    if isinstance(q.value, ast.Name) and q.value.id == "identity":
         return [ir.LyapunovIR("quadratic", tuple(s.name for s in subs), {"Q": "identity"}, spec.span)]
     rows = S.matrix(q, scope)
     n = len(rows)
@@ -181,6 +183,9 @@ def _weights(spec, scope, subs, model_dir):
             problem = weight_shapes_problem(path, f, s.dim, hidden)
             if problem:
                 scope.error("E303", f"weights {rel} do not fit subsystem {s.name}: {problem}", span)
+        not_finite = weight_values_problem(path, f)
+        if not_finite:
+            scope.error("E303", f"weights {rel} are not all finite numbers: {not_finite}", span)
         settings = {"path": str(path), "format": f, "activation": activation}
         if hidden is not None:
             settings["hidden"] = hidden

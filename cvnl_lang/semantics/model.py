@@ -11,11 +11,12 @@ from dataclasses import dataclass, field
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import DiagnosticBag, Span
 from cvnl_lang.syntax import ast
-from cvnl_lang.semantics.expressions import EvalError, Scope, evaluate, require_const, resolve_lvalue
+from cvnl_lang.semantics.expressions import (EvalError, Scope, define_param, evaluate, require_const,
+                                             resolve_lvalue)
 from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
 from cvnl_lang.semantics.couplings import CouplingLowering
 from cvnl_lang.semantics.loader import LoadedModel
-from cvnl_lang.semantics.values import Const, ListVal, Value, value_text
+from cvnl_lang.semantics.values import MAX_DOMAIN_BOUND, Const, ListVal, Value, value_text
 
 @dataclass
 class Deferred:
@@ -48,9 +49,7 @@ class _BodyWalker:
 
     def stmt(self, s, scope: Scope) -> None:
         if isinstance(s, ast.Param):
-            if s.name in scope.values:
-                raise scope.error("E102", f"`{s.name}` is already defined", s.span)
-            scope.values[s.name] = evaluate(s.value, scope)
+            define_param(s, scope)
         elif isinstance(s, ast.For):
             for b in loop_bindings(s, scope):
                 self.run(s.body, bind_loop(scope, b, s.span))
@@ -95,7 +94,14 @@ class _SubsystemBuilder(_BodyWalker):
             # keep the state (with a placeholder box) so its equation does not also report "undeclared"
             self.states.append(ir.StateIR(name, "0", "0", s.span))
             raise
-        if lo.value >= hi.value:
+        too_large = [(c, e) for c, e in ((lo, s.lo), (hi, s.hi)) if abs(c.value) > MAX_DOMAIN_BOUND]
+        for c, e in too_large:
+            scope.error("E214", f"the domain bound {value_text(c)} of `{name}` is too large: domains lie within "
+                        f"[-{MAX_DOMAIN_BOUND:,}, {MAX_DOMAIN_BOUND:,}]", e.span,
+                        hint="scale the state so that its domain is a moderate box around the equilibrium")
+        if too_large:
+            pass  # once a bound is out of range, whether the box is empty or holds 0 adds nothing
+        elif lo.value >= hi.value:
             scope.error("E206", f"the domain of `{name}` is empty: [{value_text(lo)}, {value_text(hi)}]",
                         s.span, hint="write the lower bound first, and make it smaller than the upper one")
         elif not (lo.value < 0 < hi.value):
@@ -205,7 +211,8 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
                               hint=_suggest(s.template, subs) or (f"templates: {', '.join(sorted(subs))}" if subs
                                                                    else "import a module, e.g. `import oscillators`"))
         tpl = ref.template
-        inner = Scope(self.bag, notes=note(s.span, f"subsystem {name} = {tpl.name}(...)"))
+        inner = Scope(self.bag, notes=note(s.span, f"subsystem {name} = {tpl.name}(...)"),
+                      expansions=scope.expansions)
         values = bind_arguments(tpl, s.args, scope, inner, s.span)
         if values is None:
             return

@@ -7,7 +7,9 @@ mentions a state is a :class:`Sym` (an IR expression).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import sys
+from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import lru_cache
 from typing import Union
@@ -20,11 +22,25 @@ MAX_EXACT_EXPONENT = 64
 MAX_LITERAL_EXPONENT = 400
 MAX_BITS = 4096
 
+# Limits of the language (E214). Training, simulation and parts of the verifier compute in
+# floating point, so every number and constant must be a finite double that does not round to 0.
+# The SMT-LIB printer expands x^n into n factors, 64 at most, and the local-stability obligations
+# hold squares of the Jacobian's entries, of degree 2(d - 1) for an equation of degree d: hence
+# constant exponents up to 64 and equations and coupling terms of degree up to 32.
+MAX_LITERAL_LENGTH = 100       # characters of one numeric literal (digits, point and exponent)
+FLOAT_MAX = Fraction(sys.float_info.max)
+FLOAT_MIN = Fraction(sys.float_info.min)  # the smallest positive normal double
+MAX_EXPONENT = 64              # |n| in a power x^n with a constant n
+MAX_DEGREE = 32                # degree of an equation or coupling term in the states
+MAX_DOMAIN_BOUND = 10 ** 6     # |lo|, |hi| of a state domain: the verifier works on scaled boxes
+
 
 @dataclass(frozen=True)
 class Const:
     expr: ir.Expr
     value: Fraction | None
+    # a floating-point value when `value` is None (not rational, e.g. exp(3)), for range checks only
+    approx: float | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -69,6 +85,79 @@ def literal_value(text: str) -> Fraction | None:
         if abs(exp) > MAX_LITERAL_EXPONENT:
             return None
     return Fraction(text)
+
+
+def in_float_range(q: Fraction) -> bool:
+    """q is 0 or a normal double's magnitude: it neither overflows nor rounds to 0."""
+    return q == 0 or FLOAT_MIN <= abs(q) <= FLOAT_MAX
+
+
+def magnitude_text(q: Fraction) -> str:
+    """`1e+400`-style order of magnitude of a nonzero rational (exact for any size)."""
+    exp10 = math.floor(math.log10(abs(q.numerator)) - math.log10(q.denominator))
+    return f"about 1e{exp10:+d}"
+
+
+FLOAT_RANGE_TEXT = "nonzero magnitudes must lie between 2.2e-308 and 1.8e308 (the range of a double)"
+
+
+def literal_problem(text: str) -> str | None:
+    """Why a numeric literal is not allowed, or None."""
+    if len(text) > MAX_LITERAL_LENGTH:
+        return f"a number of {len(text):,} characters: numbers are limited to {MAX_LITERAL_LENGTH}"
+    v = literal_value(text)
+    if v is None or not in_float_range(v):
+        return f"number {text} is out of range: {FLOAT_RANGE_TEXT}"
+    return None
+
+
+def const_problem(c: Const) -> str | None:
+    """Why a computed constant is not allowed (it overflows or is undefined in floating point)."""
+    if c.value is not None:
+        if in_float_range(c.value):
+            return None
+        return f"this constant is {magnitude_text(c.value)}: {FLOAT_RANGE_TEXT}"
+    if c.approx is None or math.isfinite(c.approx):
+        return None
+    if math.isnan(c.approx):
+        return "this constant is undefined (not a real number)"
+    return "this constant overflows: it is beyond 1.8e308, the largest double"
+
+
+def approx(c: Const) -> float | None:
+    if c.value is not None:
+        try:
+            return float(c.value)
+        except OverflowError:
+            return math.copysign(math.inf, c.value)
+    return c.approx
+
+
+def approx_apply(op: str, *args: float | None) -> float | None:
+    """A float for `op` applied to approximate constants: inf on overflow, nan where undefined."""
+    if any(a is None for a in args):
+        return None
+    try:
+        if op == "neg":
+            return -args[0]
+        if op == "+":
+            return args[0] + args[1]
+        if op == "-":
+            return args[0] - args[1]
+        if op == "*":
+            return args[0] * args[1]
+        if op == "/":
+            return args[0] / args[1]
+        if op == "^":
+            r = args[0] ** args[1]
+            return r if isinstance(r, float) else math.nan  # a negative base to a fractional power
+        fn = {"sin": math.sin, "cos": math.cos, "tan": math.tan, "exp": math.exp, "log": math.log,
+              "sqrt": math.sqrt, "tanh": math.tanh, "abs": abs}[op]
+        return float(fn(args[0]))
+    except OverflowError:
+        return math.inf
+    except (ValueError, ZeroDivisionError):
+        return math.nan
 
 
 def value_text(c: Const) -> str:

@@ -7,6 +7,7 @@ tree shape is the grouping, and the formatter re-inserts the parentheses it need
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Union
 
 from cvnl_lang.diagnostics import Span
@@ -94,6 +95,44 @@ class Power:
 
 
 Expr = Union[Number, Name, Index, Member, Call, SumOver, ListLiteral, Neg, Binary, Power]
+
+# `a + b - c` and `a * b / c` parse left-associatively into a left-deep spine of Binary nodes: a
+# flat chain, not nesting. Passes that walk expressions iterate over a chain rather than recurse
+# along it, so a chain's length does not count as depth.
+_OP_GROUP = {"+": "sum", "-": "sum", "*": "product", "/": "product"}
+
+# Semantics lowers a chain of up to this many operands as written (left-deep) and a longer one as
+# a balanced tree, so the depth it adds to the lowered expression grows only logarithmically.
+CHAIN_AS_WRITTEN = 32
+
+
+def op_group(op: str) -> str:
+    return _OP_GROUP[op]
+
+
+def chain(e: Binary) -> tuple[Expr, list[Binary]]:
+    """``t0 o1 t1 o2 t2 ...`` -> (t0, [the Binary nodes of o1, o2, ...] in source order).
+
+    Each node's ``op`` and ``right`` are the next operator and operand; its ``span`` runs from
+    t0 to that operand. Only operators of e's precedence group belong to the chain."""
+    group = _OP_GROUP[e.op]
+    links: list[Binary] = []
+    node: Expr = e
+    while isinstance(node, Binary) and _OP_GROUP[node.op] == group:
+        links.append(node)
+        node = node.left
+    links.reverse()
+    return node, links
+
+
+@lru_cache(maxsize=1024)
+def lowered_chain_depth(operands: int) -> int:
+    """How many levels a chain of this many operands occupies once lowered: as written, or split
+    in the middle (a sum; a long product's balanced numerator and denominator stay within this)."""
+    if operands <= CHAIN_AS_WRITTEN:
+        return operands - 1
+    half = operands // 2
+    return 1 + max(lowered_chain_depth(half), lowered_chain_depth(operands - half))
 
 
 @dataclass(frozen=True)

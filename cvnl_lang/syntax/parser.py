@@ -5,6 +5,7 @@ E003 (unexpected end of input); they never escape as lark exceptions.
 """
 from __future__ import annotations
 
+import codecs
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -23,6 +24,21 @@ _KEYWORDS = ("import", "template", "coupling", "state", "in", "der", "param", "n
 
 
 _KEPT_TOKENS = ("NAME", "NUMBER", "STRING")
+
+# Limits on what one file may ask of the parser. Names become file names and solver symbols
+# (`box.<subsystem>.<candidate>.<state>.hi.smt2` holds two of them, and file names stop at 255
+# bytes); an expression's parts are counted while it is parsed, so a runaway expression is refused
+# after the first MAX_EXPR_NODES parts instead of after all of them.
+MAX_NAME_LENGTH = 64
+MAX_EXPR_NODES = 100_000
+
+
+class _SourceLimit(Exception):
+    """Raised from inside the parser when the input exceeds a limit; carries its diagnostic."""
+
+    def __init__(self, diagnostic: Diagnostic):
+        super().__init__(diagnostic.message)
+        self.diagnostic = diagnostic
 
 
 class _Meta:
@@ -63,6 +79,11 @@ def _child_pos(c):
 
 def _with_meta(method):
     def wrapped(self, children):
+        for c in children:
+            if isinstance(c, Token) and c.type == "NAME" and len(c) > MAX_NAME_LENGTH:
+                raise _SourceLimit(Diagnostic(
+                    "E007", f"a name of {len(c):,} characters: names are limited to {MAX_NAME_LENGTH}",
+                    Span(self.path, c.line, c.column, c.line, c.column + 1)))
         meta = _Meta(children)
         kept = [c for c in children if not (isinstance(c, Token) and c.type not in _KEPT_TOKENS)]
         return method(self, meta, kept)
@@ -100,10 +121,30 @@ class _ToAst(_SpanTransformer):
 
     def __init__(self, path: str = "<string>"):
         super().__init__()
+        self._begin(path)
+
+    def _begin(self, path: str) -> None:
+        """Reset before each parse: spans get this path, expression sizes start from zero."""
         self.path = path
+        # id(expression node) -> its number of parts, for the nodes not yet taken by a parent;
+        # every node stays alive in the tree being built, so no id is reused during one parse
+        self._sizes: dict[int, int] = {}
 
     def _s(self, meta):
         return _meta_span(self.path, meta)
+
+    def _sized(self, node, children):
+        size = 1
+        for c in children:
+            if not isinstance(c, Token):
+                size += self._sizes.pop(id(c), 0)
+        if size > MAX_EXPR_NODES:
+            raise _SourceLimit(Diagnostic(
+                "E006", f"expression too large: more than {MAX_EXPR_NODES:,} parts (numbers, names, operators)",
+                node.span, hint="give repeated parts a name with `param`, or write a regular sum as "
+                                "sum(k in a..b: ...)"))
+        self._sizes[id(node)] = size
+        return node
 
     # -- top level
     def start(self, meta, items):
@@ -235,38 +276,38 @@ class _ToAst(_SpanTransformer):
 
     # -- expressions
     def number(self, meta, c):
-        return ast.Number(str(c[0]), span=self._s(meta))
+        return self._sized(ast.Number(str(c[0]), span=self._s(meta)), c)
 
     def name(self, meta, c):
-        return ast.Name(str(c[0]), span=self._s(meta))
+        return self._sized(ast.Name(str(c[0]), span=self._s(meta)), c)
 
     def call(self, meta, c):
-        return ast.Call(str(c[0]), tuple(a for a in c[1:] if a is not None), span=self._s(meta))
+        return self._sized(ast.Call(str(c[0]), tuple(a for a in c[1:] if a is not None), span=self._s(meta)), c)
 
     def sum_over(self, meta, c):
-        return ast.SumOver(str(c[0]), c[1], c[2], c[3], span=self._s(meta))
+        return self._sized(ast.SumOver(str(c[0]), c[1], c[2], c[3], span=self._s(meta)), c)
 
     def list_literal(self, meta, c):
-        return ast.ListLiteral(tuple(a for a in c if a is not None), span=self._s(meta))
+        return self._sized(ast.ListLiteral(tuple(a for a in c if a is not None), span=self._s(meta)), c)
 
     def neg(self, meta, c):
-        return ast.Neg(c[0], span=self._s(meta))
+        return self._sized(ast.Neg(c[0], span=self._s(meta)), c)
 
     def _bin(op):  # noqa: N805  (a factory used in the class body)
         def f(self, meta, c):
-            return ast.Binary(op, c[0], c[1], span=self._s(meta))
+            return self._sized(ast.Binary(op, c[0], c[1], span=self._s(meta)), c)
         return f
 
     add, sub, mul, div = _bin("+"), _bin("-"), _bin("*"), _bin("/")
 
     def pow(self, meta, c):
-        return ast.Power(c[0], c[1], span=self._s(meta))
+        return self._sized(ast.Power(c[0], c[1], span=self._s(meta)), c)
 
     def index(self, meta, c):
-        return ast.Index(c[0], c[1], span=self._s(meta))
+        return self._sized(ast.Index(c[0], c[1], span=self._s(meta)), c)
 
     def member(self, meta, c):
-        return ast.Member(c[0], str(c[1]), span=self._s(meta))
+        return self._sized(ast.Member(c[0], str(c[1]), span=self._s(meta)), c)
 
 
 _ACTIVE = _ToAst()
@@ -325,9 +366,11 @@ def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
 def parse_text(text: str, path: str = "<string>") -> ast.Module:
     """Parse one `.net` file; raises ModelError (E0xx) on a syntax error."""
     parser = _parser()
-    _ACTIVE.path = path  # the embedded transformer stamps spans with this path
+    _ACTIVE._begin(path)  # the embedded transformer stamps spans with this path
     try:
         items = parser.parse(text)
+    except _SourceLimit as e:
+        raise ModelError([e.diagnostic]) from None
     except UnexpectedInput as e:
         raise ModelError(_more_syntax_errors(parser, text, path, syntax_diagnostic(e, path, text))) from None
     except (ValueError, IndexError, RecursionError) as e:  # e.g. pathological nesting
@@ -368,6 +411,7 @@ def _more_syntax_errors(parser, text: str, path: str, first: Diagnostic) -> list
         if rest and not (_STATEMENT_START.match(rest[0]) or rest[0].lstrip().startswith(("}", ";"))):
             break
         lines[k] = " " * len(line)
+        _ACTIVE._begin(path)
         try:
             parser.parse("\n".join(lines))
             break
@@ -387,7 +431,10 @@ _EXPR_TYPES = (ast.Number, ast.Name, ast.String, ast.Index, ast.Member, ast.Call
 
 
 def _too_deep(items):
-    """The first expression node nested deeper than MAX_EXPR_DEPTH (iterative: no recursion)."""
+    """The first expression node nested deeper than MAX_EXPR_DEPTH (iterative: no recursion).
+
+    Depth is that of the lowered expression: a flat chain `a + b + ... + z` is one sum, which
+    lowering balances, so it counts ast.lowered_chain_depth levels, not one per operator."""
     stack = [(it, 0) for it in items]
     while stack:
         node, depth = stack.pop()
@@ -395,6 +442,14 @@ def _too_deep(items):
             stack.extend((x, depth) for x in node)
             continue
         if not hasattr(node, "__dataclass_fields__"):
+            continue
+        if isinstance(node, ast.Binary):
+            first, links = ast.chain(node)
+            d = depth + ast.lowered_chain_depth(len(links) + 1)
+            if d > MAX_EXPR_DEPTH:
+                return node
+            stack.append((first, d))
+            stack.extend((link.right, d) for link in links)
             continue
         d = depth + 1 if isinstance(node, _EXPR_TYPES) else depth
         if d > MAX_EXPR_DEPTH:
@@ -424,9 +479,25 @@ def collect_comments(text: str) -> list[ast.Comment]:
 def parse_file(path: str | Path) -> ast.Module:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8-sig")  # an editor's byte-order mark is not an error
+        data = p.read_bytes()
     except FileNotFoundError:
         raise ModelError([Diagnostic("E103", f"file not found: {p}", None)]) from None
-    except (OSError, UnicodeDecodeError) as e:
+    except OSError as e:
         raise ModelError([Diagnostic("E103", f"cannot read {p}: {e}", None)]) from None
+    if data.startswith(codecs.BOM_UTF8):  # an editor's byte-order mark is not an error
+        data = data[len(codecs.BOM_UTF8):]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ModelError([_not_utf8(data, e, str(p))]) from None
     return parse_text(text, str(p))
+
+
+def _not_utf8(data: bytes, e: UnicodeDecodeError, path: str) -> Diagnostic:
+    """Where the first byte that is not UTF-8 is, as a line and a column (in characters)."""
+    before = data[:e.start]
+    line_start = before.rfind(b"\n") + 1
+    line = before.count(b"\n") + 1
+    col = len(before[line_start:].decode("utf-8", errors="replace")) + 1
+    return Diagnostic("E001", f"the file is not UTF-8 text: byte 0x{data[e.start]:02x} cannot be decoded",
+                      Span(path, line, col, line, col + 1), hint="save the file as UTF-8")

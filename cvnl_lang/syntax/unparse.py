@@ -43,8 +43,10 @@ def expr(e) -> str:
         return f'"{e.text}"'
     if isinstance(e, ast.Binary):
         p = _PREC[e.op]
-        # left-associative: the right operand needs parentheses at equal precedence
-        return f"{_wrap(e.left, p)} {e.op} {_wrap(e.right, p + 1)}"
+        # a flat chain is printed in one loop, not one recursion per operator; left-associative:
+        # a right operand needs parentheses at equal precedence
+        first, links = ast.chain(e)
+        return _wrap(first, p) + "".join(f" {link.op} {_wrap(link.right, p + 1)}" for link in links)
     if isinstance(e, ast.Neg):
         return "-" + _wrap(e.arg, _NEG)
     if isinstance(e, ast.Power):
