@@ -46,7 +46,7 @@ def test_toy_smt_files_exist_for_every_stage(toy_run):
     index_dirs = {p.name for p in (out / "smt").iterdir() if p.is_dir()}
     assert "local" in index_dirs and any(d.startswith("quadratic_") for d in index_dirs)
     files = list((out / "smt").rglob("*.smt2"))
-    assert any(f.name.startswith("local_gain.") for f in files)
+    assert any(f.name.startswith(("local_gain.", "local_w_gain.")) for f in files)
     assert any(f.name.startswith("gain.") for f in files)
     assert not any(f.name.startswith("reach.") for f in files), "ineq5 is not claimed at reach_direct levels"
 

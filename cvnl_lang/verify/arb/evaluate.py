@@ -1,4 +1,6 @@
-"""Ball-arithmetic (python-flint ``arb``) enclosures of sympy expressions over one box.
+"""Ball-arithmetic (python-flint ``arb``) enclosures of sympy expressions over one box: the scalar
+evaluator (the re-check's fallback for leaves the batched test in ``compiled`` cannot close, and
+the point evaluations that confirm counterexamples).
 
 Independent of the torch path: it walks the sympy expression itself and uses no code of
 ``cvnl_lang.verify.builtin``. For each node it computes a ball enclosure X (plain ball/interval
@@ -16,6 +18,8 @@ import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.directional import split_directional
+
+from .network import bound_network, partial_position
 
 arb = flint.arb
 PREC = 106
@@ -217,12 +221,8 @@ class BoxEvaluator:
             st = self._mlp(e)
             return st["V"]
         if isinstance(e, sp.Derivative):
-            fn, (wrt, order) = e.expr, e.variable_count[0]
-            if not isinstance(fn, AppliedUndef) or order != 1 or len(e.variable_count) != 1:
-                raise ValueError(f"unsupported derivative {e}")
-            if wrt not in fn.args:
-                return self.const(arb(0))
-            return self._mlp(fn)["grad"][list(fn.args).index(wrt)]
+            fn, k = partial_position(e)
+            return self._mlp(fn)["grad"][k]
         raise ValueError(f"unsupported expression {type(e).__name__}: {e}")
 
     def _fn(self, e, phi, dphi, mono=False):
@@ -262,7 +262,7 @@ class BoxEvaluator:
         from .mlp import mlp_dir_forms
         st = self._mlp(app)
         ts = [self.eval(t) for t in coefs]
-        Xf, ff = mlp_dir_forms(self, self.functions[type(app).__name__], st, ts)
+        Xf, ff = mlp_dir_forms(self, bound_network(app, self.functions), st, ts)
         Xs, fs = None, None
         for (Xg, fg), (Xt, ft) in zip(st["grad"], ts):
             f = self.f_mul(fg, Xg, ft, Xt)
@@ -287,7 +287,7 @@ class BoxEvaluator:
         if key in self.mlp_memo:
             return self.mlp_memo[key]
         from .mlp import mlp_forms
-        nf = self.functions[type(app).__name__]
+        nf = bound_network(app, self.functions)
         ins = [self.eval(a) for a in app.args]
         st = mlp_forms(self, nf, ins)
         self.mlp_memo[key] = st

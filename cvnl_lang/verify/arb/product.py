@@ -4,8 +4,8 @@ Re-derived here from the obligation, trusting nothing but the certificate's clai
   * c * phi_1 * ... * phi_K rebuilds the obligation's goal exactly (sympy structural equality);
   * the factor variable groups are disjoint, each factor and each listed region constraint uses
     only its group's variables, and every region constraint is listed exactly once;
-  * each factor's certificates (re-checked by ``recheck_certificate``) show lower <= phi_k <= upper
-    over its group box and region;
+  * each factor's certificates (re-checked by ``recheck_certificate``; both must be present) show
+    lower <= phi_k <= upper over its group box and region;
   * the maximum of c * prod v_k over the vertices v_k in {lower_k, upper_k} (exact rationals) is
     <= the certificate bound, itself <= the obligation's bound.
 An "empty" certificate (bound null) instead needs one factor whose sup certificate shows its
@@ -38,6 +38,9 @@ def recheck_product(ob: Obligation, cert: dict, recheck) -> tuple[bool, dict]:
     by_name = {str(v): v for v in ob.variables}
     const = parse_frac(cert["constant"])
     factors = cert["factors"]
+    if const is None or not isinstance(factors, list):
+        fail.append("product certificate without a constant or a factor list")
+        return False, details
     seen_vars: set = set()
     seen_region: list[int] = []
     exprs = []
@@ -46,7 +49,7 @@ def recheck_product(ob: Obligation, cert: dict, recheck) -> tuple[bool, dict]:
         if seen_vars & set(vs):
             fail.append(f"factor {k} shares variables with another factor")
         seen_vars |= set(vs)
-        phi = expr_from_json(fc["goal"])
+        phi = expr_from_json(fc["goal"], set(by_name), {n: len(f.inputs) for n, f in ob.functions.items()})
         exprs.append(phi)
         region = tuple(ob.region[i] for i in fc["region"])
         seen_region += list(fc["region"])
@@ -56,7 +59,8 @@ def recheck_product(ob: Obligation, cert: dict, recheck) -> tuple[bool, dict]:
                           region=region, goal=phi, bound=None, functions=ob.functions)
         for key, goal, name in (("sup_certificate", phi, "upper"), ("inf_certificate", -phi, "lower")):
             sub = fc[key]
-            if sub is None:
+            if not isinstance(sub, dict):   # every factor range the claim uses must be shown
+                fail.append(f"factor {k}: no {key} to re-check")
                 continue
             b = sub.get("bound")
             sub_ob = Obligation(id=sub.get("obligation", ""), kind=ob.kind, variables=vs, box=base.box,
@@ -78,7 +82,7 @@ def recheck_product(ob: Obligation, cert: dict, recheck) -> tuple[bool, dict]:
         fail.append("the factors do not rebuild the goal")
     bound = parse_frac(cert.get("bound"))
     if bound is None:
-        empty = any(fc["sup_certificate"] is not None and fc["sup_certificate"].get("bound") is None
+        empty = any(isinstance(fc["sup_certificate"], dict) and fc["sup_certificate"].get("bound") is None
                     and bool((leaf_tests(fc["sup_certificate"]) > 0).all()) for fc in factors)
         if not empty:
             fail.append("empty-region claim without an all-region factor certificate")

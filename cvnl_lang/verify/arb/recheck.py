@@ -8,8 +8,10 @@ Checks, sharing no evaluation code with the torch verifier:
   3. every leaf passes its test in ball arithmetic: "goal" (test 0): the goal's enclosure is
      <= bound (the certificate's exact rational, which must not exceed the obligation's bound
      when the obligation has one); "region" (test k >= 1): constraint k-1's enclosure misses
-     [lo, hi]. A leaf whose enclosure here is too loose is bisected (LEAF_SPLIT_BUDGET boxes at
-     most) and passes when every piece passes the same test.
+     [lo, hi]. Leaves are tested in batches first (``leafbatch``: affine forms of many leaves at
+     once, a few bisections of a leaf they cannot close); a leaf still open is tested by the
+     scalar evaluator (``evaluate``), bisected if need be (LEAF_SPLIT_BUDGET boxes at most). A
+     leaf passes when every piece of it passes the same test, shown either way.
 Product certificates (separable goals) are dispatched to ``product.recheck_product``.
 """
 from __future__ import annotations
@@ -17,11 +19,14 @@ from __future__ import annotations
 from fractions import Fraction
 
 import flint
+import numpy as np
 
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.verify.bnb_format import READABLE_FORMATS, leaf_boxes, leaf_tests
 
 from .evaluate import BoxEvaluator, _q
+from .leafbatch import closed_leaves
+from .network import NetworkError
 from .serialize import parse_frac
 
 MAX_DEPTH = 400
@@ -80,7 +85,7 @@ def _test_box(ob, lo, hi, t, bound_arb) -> bool:
 
 def _leaf_passes(ob, lo, hi, t, bound_arb) -> bool:
     """The leaf's test holds on the whole leaf, shown directly or on a bisection of it."""
-    if not 0 <= t <= len(ob.region):
+    if not 0 <= t <= len(ob.region) or (t == 0 and bound_arb is None):
         return False
     stack, spent = [(list(lo), list(hi))], 0
     while stack:
@@ -100,21 +105,41 @@ def _leaf_passes(ob, lo, hi, t, bound_arb) -> bool:
     return True
 
 
-def _check_leaves(args) -> list[str]:
-    """Failures among (leaf box, test) items; run in worker processes when ``jobs`` > 1."""
+def _check_leaves(args) -> tuple[list[str], int]:
+    """(failures, leaves the batch test could not close) among (leaf box, test) items; run in
+    worker processes when ``jobs`` > 1. Leaves are tested in batches first (``leafbatch``); one
+    left open there gets the scalar evaluator (``_leaf_passes``), whose enclosures also meet
+    interval bounds: a leaf passes when either shows its test on it."""
     ob, items, bound, max_failures = args
     fail: list[str] = []
+    scalar = 0
     bound_arb = _q(bound) if bound is not None else None
+    by_test: dict[int, list] = {}
+    for box, t in items:
+        by_test.setdefault(t, []).append(box)
     try:
-        for box, t in items:
-            lo, hi = list(box[0::2]), list(box[1::2])
-            if not _leaf_passes(ob, lo, hi, t, bound_arb):
-                fail.append(f"leaf {list(box)} fails its test {t}")
+        for t, boxes in sorted(by_test.items()):
+            arr = np.asarray(boxes, dtype=np.float64).reshape(len(boxes), 2 * len(ob.variables))
+            try:
+                closed = closed_leaves(ob, arr, t, bound)
+            except NetworkError as e:   # a network term without meaning: no leaf of this test passes
+                fail.append(f"test {t} cannot be evaluated: {e}")
                 if len(fail) >= max_failures:
-                    break
+                    return fail, scalar
+                continue
+            except ValueError:          # an expression the batch cannot take: the scalar evaluator decides
+                closed = np.zeros(len(boxes), dtype=bool)
+            for box, ok in zip(boxes, closed):
+                if ok:
+                    continue
+                scalar += 1
+                if not _leaf_passes(ob, list(box[0::2]), list(box[1::2]), t, bound_arb):
+                    fail.append(f"leaf {list(box)} fails its test {t}")
+                    if len(fail) >= max_failures:
+                        return fail, scalar
     finally:
         flint.ctx.prec = 53
-    return fail
+    return fail, scalar
 
 
 def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5, jobs: int = 1) -> tuple[bool, dict]:
@@ -138,6 +163,9 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
             fail.append("certificate does not belong to this obligation")
             return False, details
         root = certificate["root"]
+        if not isinstance(root, list) or len(root) != len(names):
+            fail.append("the root box does not have one interval per variable")
+            return False, details
         for v, (rlo, rhi) in zip(ob.variables, root):
             blo, bhi = ob.box[v]
             if not (Fraction(rlo) <= Fraction(blo) and Fraction(bhi) <= Fraction(rhi)):
@@ -164,16 +192,19 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
             fail.append(msg)
         items = list(leaves.items())
         details["leaves"] = len(items)
+        details["leaves_scalar"] = 0
         if jobs > 1 and len(items) > 64:
             from concurrent.futures import ProcessPoolExecutor
             k = (len(items) + jobs - 1) // jobs
             with ProcessPoolExecutor(max_workers=jobs) as pool:
                 parts = pool.map(_check_leaves, [(ob, items[i:i + k], bound, max_failures) for i in range(0, len(items), k)])
-                for part in parts:
+                for part, scalar in parts:
                     fail.extend(part)
+                    details["leaves_scalar"] += scalar
             del fail[max_failures + 4:]
         else:
-            fail.extend(_check_leaves((ob, items, bound, max_failures)))
+            part, details["leaves_scalar"] = _check_leaves((ob, items, bound, max_failures))
+            fail.extend(part)
     except (KeyError, TypeError, ValueError, IndexError) as e:
         fail.append(f"malformed certificate: {type(e).__name__}: {e}")
     finally:

@@ -15,6 +15,12 @@ Deserialisation builds each sympy node with its constructor (``sp.Symbol``, ``sp
 int)``, ``sp.Add`` ...): no ``sympify``, ``eval`` or sympy parser ever sees the text. Neural
 weights are exact float64 lists (JSON floats round-trip exactly). Rationals (box, bounds) are
 "p/q" strings read with ``int()``.
+
+Reading checks what the evaluators rely on: distinct variables, each bounded; networks whose
+layers chain (``network.check_network``); expressions whose symbols are variables, whose nodes
+have their exact lengths and refer to earlier nodes, whose applications name a declared network
+with its number of inputs, and whose derivatives are along one of distinct symbol arguments.
+Anything else raises SerialisationError.
 """
 from __future__ import annotations
 
@@ -25,6 +31,8 @@ import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.obligation import Constraint, NeuralFunction, Obligation
+
+from .network import NetworkError, check_network
 
 FORMAT = "cvnl.obligation/1"
 _FNS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log, "tanh": sp.tanh,
@@ -93,43 +101,77 @@ def expr_to_json(e: sp.Expr) -> dict:
     return {"nodes": nodes, "root": root}
 
 
-def expr_from_json(d: dict) -> sp.Expr:
+def expr_from_json(d: dict, variables=None, arities: dict | None = None) -> sp.Expr:
+    """Rebuild an expression. ``variables`` (names), when given, are the only symbols it may use;
+    ``arities`` (network name -> number of inputs), when given, the only networks it may apply,
+    each to exactly that many arguments. A node of the wrong length, a reference that is not an
+    earlier node, or a "deriv" whose arguments are not distinct symbols or whose index is not one
+    of them is rejected: such a tree has no meaning the evaluators could give it."""
     try:
         nodes, root = d["nodes"], d["root"]
+        if not isinstance(nodes, list):
+            raise SerialisationError("expression nodes must be a list")
         built: list = []
         for node in nodes:
-            op = node[0]
-            ref = lambda k: built[_index(k, len(built))]  # noqa: E731
-            if op == "sym":
-                built.append(sp.Symbol(str(node[1]), real=True))
-            elif op == "num":
-                q = parse_frac(node[1])
-                built.append(sp.Rational(q.numerator, q.denominator))
-            elif op == "const":
-                built.append({"pi": sp.pi, "E": sp.E}[node[1]])
-            elif op == "add":
-                built.append(sp.Add(*[ref(k) for k in node[1:]]))
-            elif op == "mul":
-                built.append(sp.Mul(*[ref(k) for k in node[1:]]))
-            elif op == "pow":
-                built.append(sp.Pow(ref(node[1]), ref(node[2])))
-            elif op == "fn":
-                built.append(_FNS[node[1]](ref(node[2])))
-            elif op == "apply":
-                built.append(sp.Function(_name(node[1]))(*[ref(k) for k in node[2:]]))
-            elif op == "deriv":
-                args = [ref(k) for k in node[2]]
-                app = sp.Function(_name(node[1]))(*args)
-                built.append(sp.Derivative(app, args[int(node[3])]))
-            else:
-                raise SerialisationError(f"unknown expression node {op!r}")
+            built.append(_node(node, built, variables, arities))
         return built[_index(root, len(built))]
     except (KeyError, IndexError, TypeError) as e:
         raise SerialisationError(f"malformed expression: {e}") from e
 
 
+_ARITY = {"sym": 2, "num": 2, "const": 2, "pow": 3, "fn": 3, "deriv": 4}
+
+
+def _node(node, built: list, variables, arities) -> sp.Expr:
+    if not isinstance(node, list) or not node or not isinstance(node[0], str):
+        raise SerialisationError(f"bad expression node {node!r}")
+    op = node[0]
+    if op in _ARITY and len(node) != _ARITY[op]:
+        raise SerialisationError(f"{op!r} node of length {len(node)}, expected {_ARITY[op]}")
+    ref = lambda k: built[_index(k, len(built))]  # noqa: E731
+    if op == "sym":
+        if not isinstance(node[1], str) or (variables is not None and node[1] not in variables):
+            raise SerialisationError(f"symbol {node[1]!r} is not a variable of the obligation")
+        return sp.Symbol(node[1], real=True)
+    if op == "num":
+        q = parse_frac(node[1])
+        return sp.Rational(q.numerator, q.denominator)
+    if op == "const":
+        return {"pi": sp.pi, "E": sp.E}[node[1]]
+    if op in ("add", "mul"):
+        if len(node) < 2:
+            raise SerialisationError(f"{op!r} node without arguments")
+        return (sp.Add if op == "add" else sp.Mul)(*[ref(k) for k in node[1:]])
+    if op == "pow":
+        return sp.Pow(ref(node[1]), ref(node[2]))
+    if op == "fn":
+        return _FNS[node[1]](ref(node[2]))
+    if op == "apply":
+        args = [ref(k) for k in node[2:]]
+        return sp.Function(_network(node[1], len(args), arities))(*args)
+    if op == "deriv":
+        if not isinstance(node[2], list):
+            raise SerialisationError("'deriv' arguments must be a list of node references")
+        args = [ref(k) for k in node[2]]
+        if not all(isinstance(a, sp.Symbol) for a in args) or len(set(args)) != len(args):
+            raise SerialisationError("'deriv' arguments must be distinct symbols")
+        k = _index(node[3], len(args))
+        return sp.Derivative(sp.Function(_network(node[1], len(args), arities))(*args), args[k])
+    raise SerialisationError(f"unknown expression node {op!r}")
+
+
+def _network(name, n_args: int, arities) -> str:
+    name = _name(name)
+    if arities is not None:
+        if name not in arities:
+            raise SerialisationError(f"function {name} is not declared")
+        if arities[name] != n_args:
+            raise SerialisationError(f"function {name} takes {arities[name]} arguments, applied to {n_args}")
+    return name
+
+
 def _index(k, n) -> int:
-    if not isinstance(k, int) or not 0 <= k < n:
+    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < n:
         raise SerialisationError(f"bad node reference {k!r}")
     return k
 
@@ -161,20 +203,32 @@ def deserialize_obligation(d: dict) -> Obligation:
     try:
         if d.get("format") != FORMAT:
             raise SerialisationError(f"not a {FORMAT} obligation")
-        syms = {name: sp.Symbol(str(name), real=True) for name in d["variables"]}
-        variables = tuple(syms[n] for n in d["variables"])
-        box = {syms[n]: (parse_frac(d["box"][n][0]), parse_frac(d["box"][n][1])) for n in d["variables"]}
-        region = tuple(Constraint(expr_from_json(c["expr"]), parse_frac(c.get("lo")), parse_frac(c.get("hi")))
-                       for c in d["region"])
+        names = d["variables"]
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+            raise SerialisationError("variables must be distinct names")
+        syms = {name: sp.Symbol(name, real=True) for name in names}
+        variables = tuple(syms[n] for n in names)
+        box = {syms[n]: (parse_frac(d["box"][n][0]), parse_frac(d["box"][n][1])) for n in names}
+        if set(d["box"]) != set(names) or any(lo is None or hi is None for lo, hi in box.values()):
+            raise SerialisationError("the box must bound exactly the variables, on both sides")
         functions = {}
         for name, f in d.get("functions", {}).items():
             layers = tuple((np.array(L["W"], dtype=np.float64), np.array(L["b"], dtype=np.float64))
                            for L in f["layers"])
-            functions[_name(name)] = NeuralFunction(name, tuple(sp.Symbol(str(s), real=True) for s in f["inputs"]),
-                                                    layers, str(f.get("activation", "tanh")))
+            nf = NeuralFunction(_name(name), tuple(sp.Symbol(str(s), real=True) for s in f["inputs"]),
+                                layers, str(f.get("activation", "tanh")))
+            try:
+                check_network(nf, evaluable=False)
+            except NetworkError as e:
+                raise SerialisationError(str(e)) from e
+            functions[name] = nf
+        arities = {name: len(nf.inputs) for name, nf in functions.items()}
+        read = lambda e: expr_from_json(e, set(names), arities)  # noqa: E731
+        region = tuple(Constraint(read(c["expr"]), parse_frac(c.get("lo")), parse_frac(c.get("hi")))
+                       for c in d["region"])
         return Obligation(id=str(d["id"]), kind=str(d["kind"]), variables=variables, box=box, region=region,
-                          goal=expr_from_json(d["goal"]), bound=parse_frac(d.get("bound")), functions=functions)
-    except (KeyError, TypeError, ValueError) as e:
+                          goal=read(d["goal"]), bound=parse_frac(d.get("bound")), functions=functions)
+    except (KeyError, TypeError, ValueError, IndexError) as e:
         if isinstance(e, SerialisationError):
             raise
         raise SerialisationError(f"malformed obligation: {e}") from e

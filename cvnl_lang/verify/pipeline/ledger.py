@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
 
+import numpy as np
+import sympy as sp
+
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.fsutil import atomic_write_text
 from cvnl_lang.verify.pipeline.twins import TwinRegistry
@@ -29,19 +32,63 @@ def _frac_text(x) -> str | None:
 
 
 def obligation_key(ob: Obligation) -> str:
+    """The memo and answer-cache key of an obligation: a digest of its id, kind, variable order,
+    exact box, region, goal, bound and bound networks (inputs, activation, weight shapes, dtypes
+    and bytes). Every field is length-prefixed, so no two field sequences share an encoding;
+    expressions enter as sympy's ``srepr`` (Rational(p, q), Floats with round-trip digits and their
+    precision, Symbols with their assumptions), which tells apart expressions that print alike.
+    Deterministic across processes: nothing here depends on hashing or memory addresses."""
     h = hashlib.sha256()
-    h.update(ob.id.encode())
-    h.update(repr(sorted((str(k), str(v)) for k, v in ob.box.items())).encode())
+    put = lambda text: _put(h, text.encode())  # noqa: E731
+    put(ob.id)
+    put(ob.kind)
+    named = list(ob.variables) + sorted((v for v in ob.box if v not in set(ob.variables)), key=sp.srepr)
+    put(f"{len(ob.variables)} {len(named)}")
+    for v in named:
+        put(sp.srepr(v))
+        lo, hi = ob.box.get(v, (None, None))
+        put(_exact_text(lo))
+        put(_exact_text(hi))
+    put(str(len(ob.region)))
     for c in ob.region:
-        h.update(f"{c.expr}|{c.lo}|{c.hi}".encode())
-    h.update(str(ob.goal).encode())
-    h.update(str(ob.bound).encode())
+        put(sp.srepr(c.expr))
+        put(_exact_text(c.lo))
+        put(_exact_text(c.hi))
+    put(sp.srepr(ob.goal))
+    put(_exact_text(ob.bound))
+    put(str(len(ob.functions)))
     for name, fn in sorted(ob.functions.items()):
-        h.update(name.encode())
+        put(name)
+        put(repr([sp.srepr(x) for x in fn.inputs]))
+        put(str(fn.activation))
+        put(str(len(fn.layers)))
         for W, b in fn.layers:
-            h.update(W.tobytes())
-            h.update(b.tobytes())
+            _put_array(h, W)
+            _put_array(h, b)
     return h.hexdigest()[:24]
+
+
+def _put(h, data: bytes) -> None:
+    h.update(len(data).to_bytes(8, "little"))
+    h.update(data)
+
+
+def _exact_text(x) -> str:
+    """An exact rational as "p/q" (None as "None")."""
+    if x is None:
+        return "None"
+    try:
+        q = Fraction(x)
+    except (TypeError, ValueError):
+        return sp.srepr(x)
+    return f"{q.numerator}/{q.denominator}"
+
+
+def _put_array(h, a) -> None:
+    """An array as its dtype, shape and bytes (object arrays by the repr of their values)."""
+    a = np.asarray(a)
+    _put(h, f"{a.dtype.str}{a.shape}".encode())
+    _put(h, repr(a.tolist()).encode() if a.dtype.hasobject else np.ascontiguousarray(a).tobytes())
 
 
 @dataclass
