@@ -41,6 +41,10 @@ def add_arguments(p) -> None:
                    help="power: lines per machine, a ring plus DEGREE-2 random chords (default 2)")
     p.add_argument("--line-max", type=_decimal, default=Fraction(1, 5),
                    help="power: largest line coefficient (default 0.2)")
+    p.add_argument("--damping", type=_decimal, default=Fraction(1),
+                   help="power: multiply every machine's damping by this (e.g. 0.2: lightly damped; default 1)")
+    p.add_argument("--q", choices=["identity", "network"], default="identity",
+                   help="Q of the quadratic candidates: identity, or none (each P chosen for the network)")
     p.add_argument("--neural", action="store_true", help="add a neural candidate and the reach(neural) step")
     p.add_argument("--name", help="network name (default from family, size and seed)")
     p.add_argument("-o", "--out", help="output .net file (default: standard output)")
@@ -58,7 +62,7 @@ def run(args) -> int:
                                neural=args.neural, name=args.name)
         else:
             text = power_network(args.subsystems, seed=args.seed, degree=args.degree, line_max=args.line_max,
-                                 neural=args.neural, name=args.name)
+                                 neural=args.neural, name=args.name, damping=args.damping, q=args.q)
     except ValueError as e:
         print(f"cvnlc generate: {e}", file=sys.stderr)
         return 3

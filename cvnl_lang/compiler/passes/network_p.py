@@ -46,16 +46,18 @@ def linear_comparison_abscissa(A: dict, DG0: dict, sizes: dict, fraction: float)
     names = list(A)
     idx = {n: k for k, n in enumerate(names)}
     P, Pinv, L = {}, {}, np.zeros((len(names), len(names)))
+    own = {n: np.zeros((sizes[n], sizes[n])) for n in names}
+    for (t, _s), D in DG0.items():
+        own[t] += D[:, :sizes[t]]
     for n in names:
         Af = np.array(A[n].tolist(), dtype=float)
         P[n] = _float_P(Af, fraction * decay_rate_float(A[n]))
         Pinv[n] = np.linalg.inv(P[n])
-        Q = -(Af.T @ P[n] + P[n] @ Af)
+        At = Af + own[n]   # the couplings' own-state linear parts count with their sign
+        Q = -(At.T @ P[n] + P[n] @ At)
         L[idx[n], idx[n]] = -float(eigh(Q, P[n], eigvals_only=True).min()) / 2
     for (t, s), D in DG0.items():
-        nt = sizes[t]
-        L[idx[t], idx[t]] += _weighted_norm(D[:, :nt], P[t], Pinv[t])
-        L[idx[t], idx[s]] += _weighted_norm(D[:, nt:], P[t], Pinv[s])
+        L[idx[t], idx[s]] += _weighted_norm(D[:, sizes[t]:], P[t], Pinv[s])
     if len(names) <= 2000:
         return float(np.linalg.eigvals(L).real.max())
     from scipy.sparse import csr_matrix

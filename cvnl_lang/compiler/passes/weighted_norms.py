@@ -19,10 +19,18 @@ def remainder_goal(sd) -> sp.Expr:
     return weighted_frobenius_sq(sd.Dg, sd.P, sd.P.inv())
 
 
+def own_linear_part(cd, n_target: int) -> sp.Matrix:
+    """C_ij = D_{x_i}G_ij(0, 0): the coupling's linear action on its target's own states. Step 1
+    keeps it in the target's linear dynamics (A_i + sum_j C_ij) with its sign: a diffusive or
+    power-flow coupling damps its target, which a norm bound would count against it."""
+    at_zero = {v: 0 for v in cd.variables}
+    return cd.DG[:, :n_target].subs(at_zero)
+
+
 def coupling_goals(sd_target, sd_source, cd) -> tuple[sp.Expr, sp.Expr]:
-    """(a_ij^2, b_ij^2) integrands: ||P_i^(1/2) D_{x_i}G_ij P_i^(-1/2)||_F^2 and
+    """(a_ij^2, b_ij^2) integrands: ||P_i^(1/2) (D_{x_i}G_ij - C_ij) P_i^(-1/2)||_F^2 and
     ||P_i^(1/2) D_{x_j}G_ij P_j^(-1/2)||_F^2, from DG = [D_{x_i}G | D_{x_j}G]."""
     n = len(sd_target.symbols)
-    own, other = cd.DG[:, :n], cd.DG[:, n:]
+    own, other = cd.DG[:, :n] - own_linear_part(cd, n), cd.DG[:, n:]
     return (weighted_frobenius_sq(own, sd_target.P, sd_target.P.inv()),
             weighted_frobenius_sq(other, sd_target.P, sd_source.P.inv()))

@@ -140,9 +140,10 @@ class Argument:
 
     def local_weighted(self, step: dict, c, p, rho, b) -> dict[str, Fraction]:
         """Step 1 in the P-weighted norms (w_i = sqrt(V_i)):
-        dw_i/dt <= (-mu_i/2 + rho_i + sum_j a_ij) w_i + sum_j b_ij w_j, with Q_i - mu_i P_i >= 0 and
-        rho_i, a_ij, b_ij bounding sup ||P_i^(1/2) M P_k^(-1/2)||_F = sqrt(sup tr(M' P_i M P_k^-1)) of
-        M = Dg_i, D_{x_i}G_ij (k = i) and D_{x_j}G_ij (k = j) on the ellipsoids."""
+        dw_i/dt <= (-mu_i/2 + rho_i + sum_j a_ij) w_i + sum_j b_ij w_j, with Q~_i - mu_i P_i >= 0 where
+        Q~_i = -(A~_i'P_i + P_i A~_i), A~_i = A_i + sum_j C_ij, C_ij = D_{x_i}G_ij(0), and rho_i, a_ij,
+        b_ij bounding sup ||P_i^(1/2) M P_k^(-1/2)||_F = sqrt(sup tr(M' P_i M P_k^-1)) of M = Dg_i,
+        D_{x_i}G_ij - C_ij (k = i) and D_{x_j}G_ij (k = j) on the ellipsoids."""
         name, m, names = "local", self.m, self.m.names
         p_w = _levels(step.get("p_w"), name, "p_w")
         mu = _levels(step.get("decay"), name, "decay rates")
@@ -162,8 +163,12 @@ class Argument:
                                    bq), name, f"lam_min(Q) of {n} is below {bq}")
             _need(p_w[n] > 0 and p_w[n] ** 2 == p[n] and p[n] <= c[n], name, f"p of {n} is not p_w^2 in (0, c]")
             A = linearisation(sub.f, sub.symbols)
-            Q = -(A.T * q.P + q.P * A)
-            _need(mu[n] > 0 and lam_min_at_least_pencil(Q, q.P, mu[n]), name, f"Q - mu P of {n} is not >= 0")
+            A_coupled = A   # with the couplings' own-state linear parts, with their sign
+            for (t, s), G in m.couplings.items():
+                if t == n:
+                    A_coupled = A_coupled + self._own_linear(t, s, G)
+            Q = -(A_coupled.T * q.P + q.P * A_coupled)
+            _need(lam_min_at_least_pencil(Q, q.P, mu[n]), name, f"Q~ - mu P of {n} is not >= 0")
             Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
             e, _ob = self.answers.find(name, f"local_w.{n}", dict(
                 variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
@@ -176,7 +181,7 @@ class Argument:
             DG = G.jacobian(sp.Matrix(st.symbols + ss.symbols))
             nt = len(st.symbols)
             P_t, P_s = self.quad(t).P, self.quad(s).P
-            for which, stated, expr in (("own", a, wfrob(DG[:, :nt], P_t, P_t)),
+            for which, stated, expr in (("own", a, wfrob(DG[:, :nt] - self._own_linear(t, s, G), P_t, P_t)),
                                         ("other", b, wfrob(DG[:, nt:], P_t, P_s))):
                 total = self._pair_sup(t, s, c, expr, f"local_w_gain.{t}.{s}.{which}")
                 key = f"{t}.{s}"
@@ -192,6 +197,13 @@ class Argument:
             _need(sum(lam[i][k] * p_w[names[k]] for k in range(len(names))) < 0, name, f"(Lambda' p_w)_{n} is not < 0")
         self.conclusions.append("Step 1 (weighted gains): prod {V_i <= p_i} is invariant and attracted to the origin")
         return p
+
+    def _own_linear(self, t: str, s: str, G: sp.Matrix) -> sp.Matrix:
+        """C_ts = D_{x_t}G_ts at the origin (exact)."""
+        st, ss = self.m.subsystems[t], self.m.subsystems[s]
+        C = G.jacobian(sp.Matrix(st.symbols)).subs({x: 0 for x in st.symbols + ss.symbols})
+        _need(all(isinstance(v, sp.Rational) for v in C), "local", f"D_x G of {t} <- {s} at 0 is not rational")
+        return C
 
     def _same_lambda(self, step: dict, lam) -> None:
         names, name = self.m.names, "local"

@@ -149,5 +149,11 @@ def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
     record = json.loads(json.dumps(record_json(outcome, ir.strategy.margin)))
     # the record's learned-candidate stages ("neural_incl", "neural_k") hold whichever learned kind ran
     learned = cands.get("neural") or cands.get("polynomial")
-    paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=learned)
+    from cvnl_lang.compiler.backends.smtlib.printer import UnsupportedTerm
+    try:
+        paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=learned)
+    except (UnsupportedTerm, RecursionError) as e:
+        # the certificate stands on the built-in verifier's answers; only the files for external solvers are missing
+        say(f"  note: no SMT-LIB files: an obligation cannot be written in SMT-LIB ({type(e).__name__}: {e})")
+        return
     say(f"  wrote {len(paths)} SMT-LIB files under {out_dir}/smt")

@@ -3,14 +3,16 @@
 With w_i = sqrt(V_i) = ||P_i^(1/2) x_i|| and x_i' = A_i x_i + g_i(x_i) + sum_j G_ij(x_i, x_j), on the
 convex set prod_i {V_i <= c_i} (inside the domains):
 
-    dV_i/dt = -x_i'Q_i x_i + 2 x_i'P_i g_i + 2 sum_j x_i'P_i G_ij,      Q_i = -(A_i'P_i + P_i A_i)
-    -x_i'Q_i x_i <= -mu_i V_i                       (Q_i - mu_i P_i >= 0, checked exactly)
+    dV_i/dt = -x_i'Q~_i x_i + 2 x_i'P_i g_i + 2 sum_j x_i'P_i (G_ij - C_ij x_i),
+    Q~_i = -(A~_i'P_i + P_i A~_i),  A~_i = A_i + sum_j C_ij,  C_ij = D_{x_i}G_ij(0, 0)
+    -x_i'Q~_i x_i <= -mu_i V_i                      (Q~_i - mu_i P_i >= 0, checked exactly; mu_i may be < 0)
     2 x_i'P_i g_i <= 2 rho_i V_i                    (g_i(x) = int_0^1 Dg_i(s x) x ds)
-    2 x_i'P_i G_ij <= 2 w_i (a_ij w_i + b_ij w_j)   (G_ij(0, 0) = 0, mean value along the segment)
+    2 x_i'P_i (G_ij - C_ij x_i) <= 2 w_i (a_ij w_i + b_ij w_j)   (G_ij(0, 0) = 0, mean value on the segment)
 
-with rho_i, a_ij, b_ij upper bounds of the sups of ||P_i^(1/2) Dg_i P_i^(-1/2)||, ||P_i^(1/2) D_{x_i}G_ij
-P_i^(-1/2)|| and ||P_i^(1/2) D_{x_j}G_ij P_j^(-1/2)|| (Frobenius, each a certified sup: compiler/passes/
-weighted_norms.py). Dividing by 2 w_i:
+with rho_i, a_ij, b_ij upper bounds of the sups of ||P_i^(1/2) Dg_i P_i^(-1/2)||, ||P_i^(1/2) (D_{x_i}G_ij -
+C_ij) P_i^(-1/2)|| and ||P_i^(1/2) D_{x_j}G_ij P_j^(-1/2)|| (Frobenius, each a certified sup: compiler/
+passes/weighted_norms.py). Keeping C_ij x_i in the linear part keeps its sign: a diffusive or power-flow
+coupling damps its own target. Dividing by 2 w_i:
 
     dw_i/dt <= (-mu_i/2 + rho_i + sum_j a_ij) w_i + sum_j b_ij w_j = (Λ' w)_i.
 
@@ -29,7 +31,7 @@ import numpy as np
 import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, remainder_goal
+from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, own_linear_part, remainder_goal
 from cvnl_lang.verify.check.linalg import is_psd
 from cvnl_lang.verify.pipeline.chain import LocalResult, pair_sup_queries, qbox, sqrt_upper
 from cvnl_lang.verify.pipeline.isolated import to_fraction
@@ -37,22 +39,23 @@ from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, find_p, is_certif
 from cvnl_lang.verify.pipeline.queries import query
 
 
-def decay_rate(P: sp.Matrix, Q: sp.Matrix) -> Fraction:
-    """A rational mu close below lambda_min(P^-1 Q) with Q - mu P >= 0 exactly (0 if none is found)."""
+def decay_rate(P: sp.Matrix, Q: sp.Matrix) -> Fraction | None:
+    """A rational mu close below lambda_min(P^-1 Q) (of either sign) with Q - mu P >= 0 exactly;
+    None if none is found."""
     Pf = np.array(P.tolist(), dtype=float)
     Qf = np.array(Q.tolist(), dtype=float)
     try:
         from scipy.linalg import eigh
         mu_float = float(eigh(Qf, Pf, eigvals_only=True).min())
     except (ValueError, np.linalg.LinAlgError):
-        return Fraction(0)
+        return None
     Pq = [[to_fraction(v) for v in row] for row in P.tolist()]
     Qq = [[to_fraction(v) for v in row] for row in Q.tolist()]
-    for shrink in (1e-12, 1e-9, 1e-6, 1e-3, 0.5):
-        mu = Fraction(mu_float * (1 - shrink)).limit_denominator(10 ** 12)
-        if mu > 0 and is_psd([[q - mu * p for q, p in zip(qr, pr)] for qr, pr in zip(Qq, Pq)]):
+    for slack in (1e-12, 1e-9, 1e-6, 1e-3, 0.5):
+        mu = Fraction(mu_float - slack * max(abs(mu_float), 1e-3)).limit_denominator(10 ** 12)
+        if is_psd([[q - mu * p for q, p in zip(qr, pr)] for qr, pr in zip(Qq, Pq)]):
             return mu
-    return Fraction(0)
+    return None
 
 
 def sqrt_lower(x: Fraction) -> Fraction:
@@ -65,14 +68,27 @@ def sqrt_lower(x: Fraction) -> Fraction:
     return r
 
 
-_DECAY_CACHE: dict[tuple, Fraction] = {}
+_DECAY_CACHE: dict[tuple, Fraction | None] = {}
 
 
-def _decay(der, n: str) -> Fraction:
+def coupled_Q(der, n: str) -> sp.Matrix:
+    """Q~_i = -(A~_i'P_i + P_i A~_i) with A~_i = A_i + sum_j C_ij (weighted_norms.own_linear_part)."""
     d = der.subsystems[n]
-    key = (tuple(d.P), tuple(d.Q))
+    C = sp.zeros(len(d.symbols), len(d.symbols))
+    for (t, _s), cd in der.couplings.items():
+        if t == n:
+            C += own_linear_part(cd, len(d.symbols))
+    return d.Q - (C.T * d.P + d.P * C)
+
+
+def _decay(der, n: str) -> Fraction | None:
+    d = der.subsystems[n]
+    Q = coupled_Q(der, n)
+    if not all(isinstance(v, sp.Rational) for v in Q):
+        return None
+    key = (tuple(d.P), tuple(Q))
     if key not in _DECAY_CACHE:
-        _DECAY_CACHE[key] = decay_rate(d.P, d.Q)
+        _DECAY_CACHE[key] = decay_rate(d.P, Q)
     return _DECAY_CACHE[key]
 
 
@@ -111,6 +127,8 @@ def _weighted(ctx, c, p_hint):
     a = {key: sqrt_upper(totals[(key, "own")]) for key in der.couplings}
     b = {key: sqrt_upper(totals[(key, "other")]) for key in der.couplings}
     mu = {n: _decay(der, n) for n in names}
+    if any(v is None for v in mu.values()):
+        return LocalResult(False, c, None, form="weighted")
     lam = build_lambda_weighted(names, mu, rho, a, b)
     cw = [sqrt_lower(c[n]) for n in names]
     p_w = None
