@@ -102,7 +102,12 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         for n in names:
             region[n] = {"candidate": "quadratic", "level": step2_levels[n], "step": q_final.name}
 
-    best_learned = None  # (area, step record) of the learned kind the region uses
+    # (area, step record) of the region so far: a learned kind replaces the quadratic region only
+    # where its certified region is larger (a net trained for the isolated subsystem can lose)
+    best_learned = None
+    if q_final is not None:
+        from cvnl_lang.report.area import total_area
+        best_learned = (total_area(ctx, "quadratic", q_final.levels), None)
     for kind in kinds[1:]:
         if step2_levels is None:
             break
@@ -129,7 +134,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
             from cvnl_lang.report.area import total_area
             area = total_area(ctx, kind, k_final.levels)
             if best_learned is None or area > best_learned[0]:
-                if best_learned is not None:
+                if best_learned is not None and best_learned[1] is not None:
                     best_learned[1].detail["chosen"] = False  # its step stays in the report, not the region
                 best_learned = (area, k_final)
                 for n in names:
