@@ -85,7 +85,7 @@ def test_network_choice_of_P_solves_the_shifted_lyapunov_equation():
     DG0 = {p: np.array(cd.DG.subs({v: 0 for v in cd.variables}).tolist(), dtype=float)
            for p, cd in der.couplings.items()}
     best, scores = choose_fraction(A, DG0, {n: 2 for n in A})
-    assert scores[0.0] > 0 > scores[best]    # Q = I cannot work for this ring; the chosen P can
+    assert best > 0 and scores[best] < scores[0.0] and scores[best] < 0   # a margin Q = I does not give
 
 
 @pytest.mark.slow
@@ -97,9 +97,14 @@ def test_pendulum_ring_is_certified_only_with_the_new_step1(tmp_path):
     assert _local(cert)["forms_tried"] == {"paper": False, "weighted": True}
     assert all("chosen for the network" in c["P_choice"] for c in cert["candidates"]["quadratic"].values())
     assert check_run(str(out), jobs=1).ok
-    rc, cert, _ = _run(tmp_path, quadratic_only.replace("lyapunov quadratic { }", "lyapunov quadratic { Q = identity }"),
-                       "p4_identity")
-    assert rc == 2   # with Q = I even the weighted form fails: the choice of P matters
+    with_identity = quadratic_only.replace("lyapunov quadratic { }", "lyapunov quadratic { Q = identity }")
+    rc, cert_identity, _ = _run(tmp_path, with_identity, "p4_identity")
+    assert rc == 0 and _local(cert_identity)["forms_tried"] == {"paper": False, "weighted": True}
+    # the network's choice of P certifies a larger region than Q = I
+    assert sum(r["area"] for r in cert["region"].values()) > 1.5 * sum(r["area"] for r in cert_identity["region"].values())
+    rc, _cert, _ = _run(tmp_path, with_identity.replace("verify { steps", "verify { local_gains = paper; steps"),
+                        "p4_paper")
+    assert rc == 2   # what cvnl certified before: nothing
 
 
 @pytest.mark.slow

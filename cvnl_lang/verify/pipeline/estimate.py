@@ -25,6 +25,12 @@ CACHE_BYTES = 384 * 2 ** 20
 CONTRACTION_MARGIN = 2e-3
 
 
+def _points_per_axis(side: int, dim: int) -> int:
+    """``side`` points per axis up to 2-D; above, as many as keep the grid near side^2 points (a
+    161^4 grid of a 4-D subsystem would need gigabytes)."""
+    return side if dim <= 2 else max(5, int(side ** (2 / dim)))
+
+
 def _nbytes(item) -> int:
     X, vals = item
     return X.nbytes + sum(np.asarray(v).nbytes for v in vals)
@@ -57,7 +63,8 @@ class _SubsystemModel:
         self.compiled = _Compiled(ob)
 
     def evaluate(self, bbox: np.ndarray):
-        axes = [np.linspace(lo, hi, self.side) if hi > lo else np.array([lo]) for lo, hi in bbox]
+        axes = [np.linspace(lo, hi, _points_per_axis(self.side, len(bbox))) if hi > lo else np.array([lo])
+                for lo, hi in bbox]
         mesh = np.meshgrid(*axes, indexing="ij")
         X = np.stack([m.ravel() for m in mesh], axis=1)
         # networks in float32: twice as fast, and an estimate only steers the certified searches
@@ -68,11 +75,11 @@ class _SubsystemModel:
         """Bounding box of the masked grid points, padded by one cell, inside the full box."""
         if not mask.any():
             return np.zeros_like(bbox)
-        pad = (bbox[:, 1] - bbox[:, 0]) / max(1, self.side - 1)
+        pad = (bbox[:, 1] - bbox[:, 0]) / max(1, _points_per_axis(self.side, len(bbox)) - 1)
         # X is the 'ij' mesh of bbox's axes, so along axis k the extreme masked coordinates are
         # found from the mask's projection on that axis (no copy of the masked points)
         n = X.shape[1]
-        shape = tuple(self.side if hi > lo else 1 for lo, hi in bbox)
+        shape = tuple(_points_per_axis(self.side, len(bbox)) if hi > lo else 1 for lo, hi in bbox)
         grid, marked = X.reshape(shape + (n,)), mask.reshape(shape)
         first, last = np.empty(n), np.empty(n)
         for k in range(n):
