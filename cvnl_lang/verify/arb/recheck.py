@@ -194,9 +194,9 @@ def recheck_certificate(ob: Obligation, certificate: dict, max_failures: int = 5
         details["leaves"] = len(items)
         details["leaves_scalar"] = 0
         if jobs > 1 and len(items) > 64:
-            from concurrent.futures import ProcessPoolExecutor
+            from cvnl_lang.process_pool import guarded_pool, killed_on_interrupt
             k = (len(items) + jobs - 1) // jobs
-            with ProcessPoolExecutor(max_workers=jobs) as pool:
+            with killed_on_interrupt(guarded_pool(jobs)) as pool:
                 parts = pool.map(_check_leaves, [(ob, items[i:i + k], bound, max_failures) for i in range(0, len(items), k)])
                 for part, scalar in parts:
                     fail.extend(part)
