@@ -47,7 +47,7 @@ def test_weighted_gains_certify_close_to_the_stability_limit(tmp_path):
     rc, cert, out = _run(tmp_path, TWO_SCALAR.format(k="0.95", gains=""))
     assert rc == 0 and cert["result"] == "certified"
     loc = _local(cert)
-    assert loc["gain_form"] == "weighted" and loc["forms_tried"] == {"paper": False, "weighted": True}
+    assert loc["gain_form"] == "weighted" and loc["forms_tried"]["weighted"] is True
     assert check_run(str(out), jobs=1).ok
 
 
@@ -94,12 +94,12 @@ def test_pendulum_ring_is_certified_only_with_the_new_step1(tmp_path):
     quadratic_only = text.replace(", reach(neural)]", "]")
     rc, cert, out = _run(tmp_path, quadratic_only, "p4")
     assert rc == 0 and cert["result"] == "certified"
-    assert _local(cert)["forms_tried"] == {"paper": False, "weighted": True}
+    assert _local(cert)["gain_form"] == "weighted"
     assert all("chosen for the network" in c["P_choice"] for c in cert["candidates"]["quadratic"].values())
     assert check_run(str(out), jobs=1).ok
     with_identity = quadratic_only.replace("lyapunov quadratic { }", "lyapunov quadratic { Q = identity }")
     rc, cert_identity, _ = _run(tmp_path, with_identity, "p4_identity")
-    assert rc == 0 and _local(cert_identity)["forms_tried"] == {"paper": False, "weighted": True}
+    assert rc == 0 and _local(cert_identity)["gain_form"] == "weighted"
     # the network's choice of P certifies a larger region than Q = I
     assert sum(r["area"] for r in cert["region"].values()) > 1.5 * sum(r["area"] for r in cert_identity["region"].values())
     rc, _cert, _ = _run(tmp_path, with_identity.replace("verify { steps", "verify { local_gains = paper; steps"),

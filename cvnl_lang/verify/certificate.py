@@ -71,8 +71,9 @@ def step_json(step) -> dict:
             d["p_w"] = {k: _f(v) for k, v in (det.get("p_w") or {}).items()}
             d["decay"] = {k: _f(v) for k, v in (det.get("decay") or {}).items()}
             d["r_own"] = {k: _f(v) for k, v in (det.get("r_own") or {}).items()}
-        if "forms_tried" in det:
-            d["forms_tried"] = det["forms_tried"]
+        for key in ("forms_tried",):
+            if key in det:
+                d[key] = det[key]
     ch = det.get("chain")
     if ch is not None:
         d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]

@@ -140,7 +140,7 @@ def _local_record(r, scale, wall_s: float, **extra) -> StepRecord:
 
 
 # Step 1's gain bounds: the paper's (Proposition 1 as published) or the P-weighted ones
-# (local_weighted.py); "both" certifies each and keeps the larger local set.
+# (local_weighted.py); "both": the paper's, and the weighted ones where those are not certified.
 LOCAL_GAIN_FORMS = ("paper", "weighted", "both")
 DEFAULT_LOCAL_GAINS = "both"
 
@@ -158,15 +158,32 @@ def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None, f
     if form != "both":
         return _step1(ctx, iso_q, previous, form)
     t0 = time.perf_counter()
-    records = [_step1(ctx, iso_q, previous, f) for f in ("paper", "weighted")]
-    certified = [r for r in records if r.ok]
-    if not certified:
-        best = records[1]
-    else:
-        best = max(certified, key=lambda r: sum(float(r.levels[n] / iso_q[n].inner) for n in r.levels))
+    # the paper's form first: where it certifies, its smaller local set costs fewer boxes and the
+    # reach chain reaches the same region (vdp10 and the scale networks); the weighted form where
+    # it does not (lightly damped or tightly coupled networks)
+    records = []
+    for f in ("paper", "weighted"):
+        records.append(_step1(ctx, iso_q, previous, f))
+        if records[-1].ok:
+            break
+    best = records[-1]
     best.detail["forms_tried"] = {r.detail.get("gain_form"): bool(r.ok) for r in records}
     best.wall_s = time.perf_counter() - t0
     return best
+
+
+def _estimated_local(ctx, iso_q, form: str) -> Fraction | None:
+    """The largest scale (grid 1/128) whose grid estimate gives Λp < 0, or None."""
+    network_local = _local_fn(form)
+    base = {n: lv.inner for n, lv in iso_q.items()}
+    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000), twins=False))
+
+    def est_ok(s):
+        key = Fraction(s).limit_denominator(1 << 20)
+        return network_local(est_ctx, _scaled(base, key * (1 + ESTIMATE_MARGIN))).ok
+
+    s_est = bisect_uniform(est_ok, 0.0, 1.0, float(SCALE_STEP))
+    return None if s_est is None else Fraction(s_est).limit_denominator(1 << 20)
 
 
 def _step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None, form: str) -> StepRecord:
@@ -181,14 +198,8 @@ def _step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None, form: s
         r = network_local(ctx, again, p_hint=(previous or {}).get("p"))
         if r.ok:
             return _local_record(r, None, time.perf_counter() - t0, reused=True)
-    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000), twins=False))
-
-    def est_ok(s):
-        key = Fraction(s).limit_denominator(1 << 20)
-        return network_local(est_ctx, _scaled(base, key * (1 + ESTIMATE_MARGIN))).ok
-
-    s_est = bisect_uniform(est_ok, 0.0, 1.0, float(SCALE_STEP))
-    s = Fraction(s_est).limit_denominator(1 << 20) if s_est is not None else SCALE_STEP
+    estimate = _estimated_local(ctx, iso_q, form)
+    s = estimate if estimate is not None else SCALE_STEP
     tried, last = [], None
     while s > 0 and len(tried) < 8:
         r = network_local(ctx, _scaled(base, s))
