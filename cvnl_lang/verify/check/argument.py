@@ -109,12 +109,7 @@ class Argument:
             bounds[n] = (lq, lp, up)
             Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
             frob2 = sp.Add(*[e ** 2 for e in q.P * Dg])
-            e, _ob = self.answers.find(name, f"local.{n}", dict(
-                variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
-                region=[(q.V, None, c[n])], goal=frob2, candidates=[q]))
-            sup = self.answers.sup(e, name)
-            _need(r_self.get(n, Fraction(-1)) >= 0 and (sup is None or r_self[n] ** 2 >= sup), name,
-                  f"r_self of {n} is below the certified sup")
+            self._self_sup(f"local.{n}", n, c[n], frob2, r_self.get(n), "r_self")
         for (t, s), G in m.couplings.items():
             st, ss = m.subsystems[t], m.subsystems[s]
             DG = G.jacobian(sp.Matrix(st.symbols + ss.symbols))
@@ -170,12 +165,7 @@ class Argument:
             Q = -(A_coupled.T * q.P + q.P * A_coupled)
             _need(lam_min_at_least_pencil(Q, q.P, mu[n]), name, f"Q~ - mu P of {n} is not >= 0")
             Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
-            e, _ob = self.answers.find(name, f"local_w.{n}", dict(
-                variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, c[n]),
-                region=[(q.V, None, c[n])], goal=wfrob(Dg, q.P, q.P), candidates=[q]))
-            sup = self.answers.sup(e, name)
-            _need(rho.get(n, Fraction(-1)) >= 0 and (sup is None or rho[n] ** 2 >= sup), name,
-                  f"rho of {n} is below the certified sup")
+            self._self_sup(f"local_w.{n}", n, c[n], wfrob(Dg, q.P, q.P), rho.get(n), "rho")
         for (t, s), G in m.couplings.items():
             st, ss = m.subsystems[t], m.subsystems[s]
             DG = G.jacobian(sp.Matrix(st.symbols + ss.symbols))
@@ -197,6 +187,16 @@ class Argument:
             _need(sum(lam[i][k] * p_w[names[k]] for k in range(len(names))) < 0, name, f"(Lambda' p_w)_{n} is not < 0")
         self.conclusions.append("Step 1 (weighted gains): prod {V_i <= p_i} is invariant and attracted to the origin")
         return p
+
+    def _self_sup(self, id_: str, n: str, level: Fraction, goal: sp.Expr, stated, what: str) -> None:
+        """``stated``^2 bounds the certified sup of ``goal`` over {V_n <= level} (answer ``id_``)."""
+        sub, q = self.m.subsystems[n], self.quad(n)
+        e, _ob = self.answers.find("local", id_, dict(
+            variables=sub.symbols, domain=sub.box, projections=self.ellipsoid(n, level),
+            region=[(q.V, None, level)], goal=goal, candidates=[q]))
+        sup = self.answers.sup(e, "local")
+        _need(stated is not None and stated >= 0 and (sup is None or stated ** 2 >= sup), "local",
+              f"{what} of {n} is below the certified sup")
 
     def _own_linear(self, t: str, s: str, G: sp.Matrix) -> sp.Matrix:
         """C_ts = D_{x_t}G_ts at the origin (exact)."""

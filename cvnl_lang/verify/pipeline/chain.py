@@ -95,6 +95,17 @@ def qbox(ctx, n: str, level: Fraction) -> dict:
     return ellipsoid_box(d.P, d.symbols, level, box_of(ctx.ir, n, d.symbols))
 
 
+def self_sup_queries(ctx, id_prefix: str, c: dict[str, Fraction], goal_of) -> list:
+    """One query ``<id_prefix>.<S>`` per subsystem: sup goal_of(derivation) over {V_S <= c_S}."""
+    out = []
+    for s in ctx.ir.subsystems:
+        n, d = s.name, ctx.der.subsystems[s.name]
+        Vq = ctx.candidates["quadratic"][n].V
+        out.append(query(f"{id_prefix}.{n}", "local", d.symbols, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
+                         goal_of(d), {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
+    return out
+
+
 def pair_sup_queries(ctx, id_: str, t: str, s: str, expr: sp.Expr, c: dict[str, Fraction]) -> list:
     """Queries whose sups add up to an upper bound of sup ``expr`` over both quadratic sets
     {V_t <= c_t} x {V_s <= c_s}: a target part and a source part when ``expr`` splits so (two sups
@@ -122,13 +133,7 @@ def _network_local(ctx, c: dict[str, Fraction], p_hint=None) -> LocalResult:
     """r_ii and r_ij for the levels c (all queries independent: decided as one batch), then Λ and p."""
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
-    self_queries = []
-    for n in names:
-        d = der.subsystems[n]
-        Vq = ctx.candidates["quadratic"][n].V
-        frob2 = sp.Add(*[e ** 2 for e in d.P * d.Dg])
-        self_queries.append(query(f"local.{n}", "local", d.symbols, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
-                                  frob2, {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
+    self_queries = self_sup_queries(ctx, "local", c, lambda d: sp.Add(*[e ** 2 for e in d.P * d.Dg]))
     pair_queries = []  # (coupling, query)
     for (t, s), cd in der.couplings.items():
         frob2 = sp.expand(sp.Add(*[e ** 2 for e in der.subsystems[t].P * cd.DG]))

@@ -33,7 +33,7 @@ import sympy as sp
 from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, own_linear_part, remainder_goal
 from cvnl_lang.verify.check.linalg import is_psd
-from cvnl_lang.verify.pipeline.chain import LocalResult, pair_sup_queries, qbox, sqrt_upper
+from cvnl_lang.verify.pipeline.chain import LocalResult, pair_sup_queries, self_sup_queries, sqrt_upper
 from cvnl_lang.verify.pipeline.isolated import to_fraction
 from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, find_p, is_certified
 from cvnl_lang.verify.pipeline.queries import query
@@ -104,12 +104,7 @@ def network_local_weighted(ctx, c: dict[str, Fraction], p_hint: dict[str, Fracti
 def _weighted(ctx, c, p_hint):
     ir, der = ctx.ir, ctx.der
     names = [s.name for s in ir.subsystems]
-    self_queries = []
-    for n in names:
-        d = der.subsystems[n]
-        Vq = ctx.candidates["quadratic"][n].V
-        self_queries.append(query(f"local_w.{n}", "local", d.symbols, qbox(ctx, n, c[n]), [Constraint(Vq, None, c[n])],
-                                  remainder_goal(d), {}, ctx.origin(n), {"subsystem": n, "level": c[n]}))
+    self_queries = self_sup_queries(ctx, "local_w", c, remainder_goal)
     pair_queries = []  # ((coupling, which), query)
     for (t, s), cd in der.couplings.items():
         own, other = coupling_goals(der.subsystems[t], der.subsystems[s], cd)
