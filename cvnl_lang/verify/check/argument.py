@@ -52,6 +52,7 @@ class Argument:
         self.cert, self.m, self.answers = cert, model, answers
         self.conclusions: list[str] = []
         self._inv: dict[str, sp.Matrix] = {}
+        self._linear: dict[str, tuple] = {}
 
     # ------------------------------------------------------------ quadratic geometry
     def quad(self, n):
@@ -59,6 +60,15 @@ class Argument:
             return self.m.candidates["quadratic"][n]
         except KeyError:
             raise CheckFailure("candidates", f"no quadratic candidate of {n}") from None
+
+    def linear_part(self, n: str) -> tuple[sp.Matrix, sp.Matrix, sp.Matrix]:
+        """(A, Q, Dg) of subsystem n: A = Df(0), Q = -(A'P + PA) for its quadratic P, Dg = D(f - Ax)."""
+        if n not in self._linear:
+            sub, q = self.m.subsystems[n], self.quad(n)
+            A = linearisation(sub.f, sub.symbols)
+            x = sp.Matrix(sub.symbols)
+            self._linear[n] = (A, -(A.T * q.P + q.P * A), (sub.f - A * x).jacobian(x))
+        return self._linear[n]
 
     def ellipsoid(self, n: str, level: Fraction) -> dict:
         """Projections of {x_n' P_n x_n <= level}: |x_k| <= sqrt(level (P^-1)_kk)."""
@@ -101,13 +111,11 @@ class Argument:
             _need(0 < p[n] <= c[n], name, f"p of {n} is not in (0, c]")
             b = (step.get("bounds") or {}).get(n) or {}
             lq, lp, up = (exact(b.get(k), f"{k} of {n}") for k in ("lam_min_Q", "lam_min_P", "lam_max_P"))
-            A = linearisation(sub.f, sub.symbols)
-            Q = -(A.T * q.P + q.P * A)
+            _A, Q, Dg = self.linear_part(n)
             _need(lam_min_at_least(Q, lq), name, f"lam_min(Q) of {n} is below {lq}")
             _need(lp > 0 and lam_min_at_least(q.P, lp), name, f"lam_min(P) of {n} is below {lp}")
             _need(lam_max_at_most(q.P, up), name, f"lam_max(P) of {n} is above {up}")
             bounds[n] = (lq, lp, up)
-            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
             frob2 = sp.Add(*[e ** 2 for e in q.P * Dg])
             self._self_sup(f"local.{n}", n, c[n], frob2, r_self.get(n), "r_self")
         for (t, s), G in m.couplings.items():
@@ -151,20 +159,18 @@ class Argument:
             return sp.expand((M.T * P_out * M * P_in.inv()).trace())
 
         for n in names:
-            sub, q = m.subsystems[n], self.quad(n)
+            q = self.quad(n)
             self.ellipsoid_inside(n, c[n], name)
             bq = exact(((step.get("bounds") or {}).get(n) or {}).get("lam_min_Q"), f"lam_min_Q of {n}")
-            _need(lam_min_at_least(-(linearisation(sub.f, sub.symbols).T * q.P + q.P * linearisation(sub.f, sub.symbols)),
-                                   bq), name, f"lam_min(Q) of {n} is below {bq}")
+            A, Q_isolated, Dg = self.linear_part(n)
+            _need(lam_min_at_least(Q_isolated, bq), name, f"lam_min(Q) of {n} is below {bq}")
             _need(p_w[n] > 0 and p_w[n] ** 2 == p[n] and p[n] <= c[n], name, f"p of {n} is not p_w^2 in (0, c]")
-            A = linearisation(sub.f, sub.symbols)
             A_coupled = A   # with the couplings' own-state linear parts, with their sign
             for (t, s), G in m.couplings.items():
                 if t == n:
                     A_coupled = A_coupled + self._own_linear(t, s, G)
             Q = -(A_coupled.T * q.P + q.P * A_coupled)
             _need(lam_min_at_least_pencil(Q, q.P, mu[n]), name, f"Q~ - mu P of {n} is not >= 0")
-            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
             self._self_sup(f"local_w.{n}", n, c[n], wfrob(Dg, q.P, q.P), rho.get(n), "rho")
         for (t, s), G in m.couplings.items():
             st, ss = m.subsystems[t], m.subsystems[s]
@@ -400,8 +406,7 @@ class Argument:
         common = dict(variables=sub.symbols, domain=sub.box, projections=None, goal=-cand.V, candidates=[cand])
         if kind == "quadratic":
             _need(lam_min_Q is not None, step, "no lam_min(Q) bound to check the local level with")
-            A = linearisation(sub.f, sub.symbols)
-            Dg = (sub.f - A * sp.Matrix(sub.symbols)).jacobian(sp.Matrix(sub.symbols))
+            _A, _Q, Dg = self.linear_part(n)
             thr = (lam_min_Q - m.eps) / 2
             _need(thr > 0, step, "lam_min(Q) <= margin")
             e, _ob = self.answers.find(step, f"level.local.{n}", dict(
