@@ -77,7 +77,7 @@ class LocalResult:
     bounds: dict[str, SubsystemBounds] = field(default_factory=dict)
     form: str = "paper"                          # which gain bounds built Λ (see local_weighted.py)
     p_w: dict[str, Fraction] | None = None       # weighted form: p in w = sqrt(V) units (p = p_w^2)
-    decay: dict[str, Fraction] = field(default_factory=dict)       # weighted form: mu_i with Q_i >= mu_i P_i
+    decay: dict[str, Fraction] = field(default_factory=dict)       # weighted form: mu_i with Q~_i >= mu_i P_i
     r_own: dict[tuple[str, str], Fraction] = field(default_factory=dict)  # weighted form: a_ij
 
 

@@ -141,7 +141,7 @@ def _local_record(r, scale, wall_s: float, **extra) -> StepRecord:
 
 # Step 1's gain bounds: the paper's (Proposition 1 as published) or the P-weighted ones
 # (local_weighted.py); "both": the paper's, and the weighted ones where those are not certified.
-LOCAL_GAIN_FORMS = ("paper", "weighted", "both")
+# (the choices a model may give are the front end's: semantics/strategy.py LOCAL_GAINS)
 DEFAULT_LOCAL_GAINS = "both"
 
 

@@ -133,10 +133,9 @@ def _weighted(ctx, c, p_hint):
     p_w = p_w or find_p(lam, cw)
     # the eigenvalue bounds are not in Λ' but certify the isolated local levels Step 1 starts from
     bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n)) for n in names}
-    res = LocalResult(p_w is not None, c, {n: v * v for n, v in zip(names, p_w)} if p_w else None, rho, b, lam,
-                      bounds=bounds, form="weighted", decay=mu, r_own=a)
-    res.p_w = dict(zip(names, p_w)) if p_w else None
-    return res
+    return LocalResult(p_w is not None, c, {n: v * v for n, v in zip(names, p_w)} if p_w else None, rho, b, lam,
+                       bounds=bounds, form="weighted", p_w=dict(zip(names, p_w)) if p_w else None, decay=mu,
+                       r_own=a)
 
 
 def build_lambda_weighted(names, mu, rho, a, b) -> list[list[Fraction]]:
