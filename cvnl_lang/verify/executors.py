@@ -160,7 +160,7 @@ def check_round_trip(objs) -> None:
     content digest as the ledger's memo key (id, box, region, goal, bound, weights) and a
     structurally equal sympy goal. (Pickled bytes are not compared: sympy's caches make them
     differ between equal expressions.)"""
-    from cvnl_lang.verify.pipeline.ledger import obligation_key
+    from cvnl_lang.verify.answers.ledger import obligation_key
     try:
         import cloudpickle
     except ImportError:

@@ -1,7 +1,7 @@
 """The certificate checker: re-derives a run's claim from certificate.json and cache/ alone.
 
 This package is the trusted base of a cvnl certificate, kept apart from the pipeline that wrote
-it (it imports nothing from ``verify.pipeline``, ``verify.builtin`` or the compiler's passes).
+it (it imports nothing from ``verify.run``, ``verify.steps``, ``verify.answers``, ``verify.verifiers``, ``verify.builtin`` or the compiler's passes).
 It trusts:
   * the paper's Propositions 1 and 2 (argument.py states the facts they need);
   * sympy's exact rational arithmetic and differentiation (dynamics, Jacobians, Q = -(A'P + PA),

@@ -16,7 +16,7 @@ from fractions import Fraction
 import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query
+from cvnl_lang.verify.steps.queries import box_of, lie_derivative, query
 
 # Levels are placed strictly inside certified bounds by this relative gap.
 GAP = Fraction(1, 10 ** 6)

@@ -13,14 +13,14 @@ import time
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
-from cvnl_lang.verify.pipeline import chain as chain_mod
-from cvnl_lang.verify.pipeline.estimate import ChainEstimator, bisect_uniform
-from cvnl_lang.verify.pipeline.ledger import Ledger
-from cvnl_lang.verify.pipeline.numeric import NumericVerifier
-from cvnl_lang.verify.pipeline.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
-from cvnl_lang.verify.pipeline.queries import box_of, query
+from cvnl_lang.verify.steps import chain as chain_mod
+from cvnl_lang.verify.steps.estimate import ChainEstimator, bisect_uniform
+from cvnl_lang.verify.answers.ledger import Ledger
+from cvnl_lang.verify.verifiers.numeric import NumericVerifier
+from cvnl_lang.verify.steps.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
+from cvnl_lang.verify.steps.queries import box_of, query
 from cvnl_lang.compiler.obligation import Constraint, Obligation
-from cvnl_lang.verify.pipeline.twins import canonical_key
+from cvnl_lang.verify.answers.twins import canonical_key
 
 SCALE_STEP = Fraction(1, 128)
 # estimates are taken this much beyond the scale being tried (grid sups undershoot true sups)
@@ -147,7 +147,7 @@ DEFAULT_LOCAL_GAINS = "both"
 
 def _local_fn(form: str):
     if form == "weighted":
-        from cvnl_lang.verify.pipeline.local_weighted import network_local_weighted
+        from cvnl_lang.verify.steps.local_weighted import network_local_weighted
         return network_local_weighted
     return chain_mod.network_local
 

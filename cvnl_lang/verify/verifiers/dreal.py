@@ -15,7 +15,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from cvnl_lang.diagnostics import Diagnostic, ToolMissing
-from cvnl_lang.verify.pipeline.numeric import NumericVerifier
+from cvnl_lang.verify.verifiers.numeric import NumericVerifier
 
 
 @dataclass

@@ -16,7 +16,7 @@ import sympy as sp
 import torch
 
 from cvnl_lang.compiler.obligation import Constraint, Obligation
-from cvnl_lang.verify.pipeline.numeric import _Compiled
+from cvnl_lang.verify.verifiers.numeric import _Compiled
 
 GRID_SIDE = 161
 # grids kept for reuse, least recently used dropped first: memory stays bounded however many

@@ -5,8 +5,8 @@ import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-from cvnl_lang.verify.pipeline import engine
-from cvnl_lang.verify.pipeline.ledger import Ledger
+from cvnl_lang.verify.run import engine
+from cvnl_lang.verify.answers.ledger import Ledger
 
 
 @dataclass
@@ -154,7 +154,7 @@ def _better(ctx, kind, uni, best):
     chosen = max(options, key=lambda s: total_area(ctx, kind, s.levels))
     chosen.detail["chosen"] = True      # the region uses it (a run with two learned kinds unsets one)
     chosen.detail["kind_best"] = True   # the best certified levels of this kind (plots draw them)
-    from cvnl_lang.verify.pipeline.chain import add_gains
+    from cvnl_lang.verify.steps.chain import add_gains
     t = time.perf_counter()
     add_gains(ctx, chosen.detail["chain"])
     chosen.detail["gains_s"] = time.perf_counter() - t

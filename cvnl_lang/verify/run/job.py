@@ -26,11 +26,11 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
-    from cvnl_lang.verify.certificate import build_certificate, write_certificate
-    from cvnl_lang.verify.pipeline.engine import Context
-    from cvnl_lang.verify.pipeline.run import run_strategy
-    from cvnl_lang.verify.pipeline.setup import build_candidates
-    from cvnl_lang.verify.pipeline.verifier import verifier_for
+    from cvnl_lang.verify.outputs.certificate import build_certificate, write_certificate
+    from cvnl_lang.verify.run.engine import Context
+    from cvnl_lang.verify.run.strategy import run_strategy
+    from cvnl_lang.verify.run.candidates import build_candidates
+    from cvnl_lang.verify.verifiers.builtin import verifier_for
 
     say = console.print if console is not None else print
     out_dir = Path(out_dir)
@@ -45,7 +45,7 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     say(f"verifying {ir.network}: {len(ir.subsystems)} subsystems, {len(ir.couplings)} couplings, "
         f"candidates {', '.join(cands)}, solver {verifier.name}, level search {search}")
     from cvnl_lang.verify.builtin import UnsupportedExpression
-    from cvnl_lang.verify.pipeline.run import previous_levels
+    from cvnl_lang.verify.run.strategy import previous_levels
     previous = {}
     if incremental:
         try:
@@ -126,7 +126,7 @@ def _write_run_files(ir, cands, outcome, out_dir: Path) -> None:
     import numpy as np
 
     from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
-    from cvnl_lang.verify.pipeline.bind import record_json
+    from cvnl_lang.verify.outputs.bind import record_json
 
     atomic_write_text(out_dir / "ir.json", ir.dumps())
     atomic_write_text(out_dir / "bounds.json", json.dumps(record_json(outcome, ir.strategy.margin), indent=1) + "\n")
@@ -141,7 +141,7 @@ def _write_run_files(ir, cands, outcome, out_dir: Path) -> None:
 def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
     """SMT-LIB files of the obligations the certificate rests on (paper forms at the final levels)."""
     from cvnl_lang.compiler.backends.smtlib.levels import emit_for_run
-    from cvnl_lang.verify.pipeline.bind import record_json
+    from cvnl_lang.verify.outputs.bind import record_json
 
     _write_run_files(ir, cands, outcome, Path(out_dir))
     if outcome.result != "certified":

@@ -18,9 +18,9 @@ from fractions import Fraction
 import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.verify.pipeline.isolated import above, to_fraction
-from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, find_p, is_certified
-from cvnl_lang.verify.pipeline.queries import box_of, lie_derivative, query, relax_sources
+from cvnl_lang.verify.steps.isolated import above, to_fraction
+from cvnl_lang.verify.steps.mmatrix import SubsystemBounds, build_lambda, find_p, is_certified
+from cvnl_lang.verify.steps.queries import box_of, lie_derivative, query, relax_sources
 
 
 REACH_REL_TOL = 1e-3

@@ -33,10 +33,10 @@ import sympy as sp
 from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, own_linear_part, remainder_goal
 from cvnl_lang.verify.check.linalg import is_psd
-from cvnl_lang.verify.pipeline.chain import LocalResult, pair_sup_queries, self_sup_queries, sqrt_upper
-from cvnl_lang.verify.pipeline.isolated import to_fraction
-from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, find_p, is_certified
-from cvnl_lang.verify.pipeline.queries import query
+from cvnl_lang.verify.steps.chain import LocalResult, pair_sup_queries, self_sup_queries, sqrt_upper
+from cvnl_lang.verify.steps.isolated import to_fraction
+from cvnl_lang.verify.steps.mmatrix import SubsystemBounds, find_p, is_certified
+from cvnl_lang.verify.steps.queries import query
 
 
 def decay_rate(P: sp.Matrix, Q: sp.Matrix) -> Fraction | None:

@@ -104,6 +104,6 @@ def verifier_for(strategy, override: str | None = None, timeout: float | None = 
         j = jobs if jobs is not None else int(strategy.options.get("jobs", fallback_jobs))
         return BuiltinVerifier(t, strategy.options.get("max_boxes"), jobs=j, executor=executor)
     if solver == "dreal":
-        from cvnl_lang.verify.pipeline.dreal_verifier import DrealVerifier
+        from cvnl_lang.verify.verifiers.dreal import DrealVerifier
         return DrealVerifier(timeout=t, delta=strategy.delta)
     raise ValueError(f"unknown solver {solver!r}")

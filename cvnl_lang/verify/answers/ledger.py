@@ -22,7 +22,7 @@ import sympy as sp
 
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.fsutil import atomic_write_text
-from cvnl_lang.verify.pipeline.twins import TwinRegistry
+from cvnl_lang.verify.answers.twins import TwinRegistry
 
 
 def _frac_text(x) -> str | None:
