@@ -36,7 +36,7 @@ def run_one(args) -> dict:
     torch.set_num_threads(1)
     from cvnl_lang.compiler.ir import SystemIR  # noqa: F401  (import cost outside the timing)
     from cvnl_lang.generate import vdp_network
-    from cvnl_lang.verify.pipeline.job import verify_model
+    from cvnl_lang.verify.run.job import verify_model
 
     out = Path(args.out) / f"vdp{args.one}"
     out.mkdir(parents=True, exist_ok=True)

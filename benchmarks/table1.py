@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     from cvnl_lang.semantics import load_model
     from cvnl_lang.train.runner import train_all
-    from cvnl_lang.verify.pipeline.job import verify_model
+    from cvnl_lang.verify.run.job import verify_model
 
     figures = []
     trained: dict[str, float] = {}

@@ -6,7 +6,7 @@ import sympy as sp
 
 from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.diagnostics import ToolMissing
-from cvnl_lang.verify.pipeline.dreal_verifier import DrealVerifier
+from cvnl_lang.verify.verifiers.dreal import DrealVerifier
 from cvnl_lang.verify.runners import Answer
 
 X = sp.Symbol("A.x", real=True)

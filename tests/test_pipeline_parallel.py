@@ -34,10 +34,10 @@ def test_threads_keep_each_subsystems_recorded_answers(tmp_path):
     """Step 0 runs subsystems side by side: each one's levels rest on its own queries only."""
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.semantics import load_model
-    from cvnl_lang.verify.pipeline.engine import Context, step0
-    from cvnl_lang.verify.pipeline.ledger import Ledger
-    from cvnl_lang.verify.pipeline.setup import build_candidates
-    from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+    from cvnl_lang.verify.run.engine import Context, step0
+    from cvnl_lang.verify.answers.ledger import Ledger
+    from cvnl_lang.verify.run.candidates import build_candidates
+    from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
     from fractions import Fraction
     ir = load_model("examples/toy/toy2.net")
     der = derive(ir)
@@ -65,8 +65,8 @@ def test_a_recording_closes_its_own_recorder_when_an_enclosing_one_holds_the_sam
     import sympy as sp
 
     from cvnl_lang.compiler.obligation import Obligation
-    from cvnl_lang.verify.pipeline.ledger import Ledger
-    from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+    from cvnl_lang.verify.answers.ledger import Ledger
+    from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
     x = sp.Symbol("S1.x1", real=True)
 
     def query(k):

@@ -58,9 +58,9 @@ def test_rerun_uses_the_answer_cache(toy_run, tmp_path):
     shutil.copytree(out / "cache", again / "cache")
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.semantics import load_model
-    from cvnl_lang.verify.pipeline.run import run_strategy
-    from cvnl_lang.verify.pipeline.setup import build_candidates
-    from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+    from cvnl_lang.verify.run.strategy import run_strategy
+    from cvnl_lang.verify.run.candidates import build_candidates
+    from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
     ir = load_model("examples/toy/toy2.net")
     der = derive(ir)
     outcome = run_strategy(ir, der, build_candidates(ir, der), BuiltinVerifier(30), search="uniform",

@@ -54,7 +54,7 @@ def test_identical_subsystems_share_renamed_answers(tmp_path):
 
 
 def test_twins_give_the_levels_of_separate_decisions(tmp_path, monkeypatch):
-    from cvnl_lang.verify.pipeline import twins
+    from cvnl_lang.verify.answers import twins
     real_digest = twins.TwinRegistry.digest
     src = tmp_path / "twins3.net"
     src.write_text(TWINS)

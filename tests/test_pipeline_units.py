@@ -5,9 +5,9 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.verify.pipeline.chain import split_by_groups, sqrt_upper
-from cvnl_lang.verify.pipeline.mmatrix import SubsystemBounds, build_lambda, check_decrease, find_p, is_certified
-from cvnl_lang.verify.pipeline.numeric import mlp_value_grad
+from cvnl_lang.verify.steps.chain import split_by_groups, sqrt_upper
+from cvnl_lang.verify.steps.mmatrix import SubsystemBounds, build_lambda, check_decrease, find_p, is_certified
+from cvnl_lang.verify.verifiers.numeric import mlp_value_grad
 
 
 def test_find_p_returns_an_exactly_checked_decreasing_vector():
@@ -78,11 +78,11 @@ def test_area_of_a_neural_sublevel_set_uses_values_only():
 def test_estimator_grid_cache_stays_within_its_byte_budget(monkeypatch):
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.semantics import load_model
-    from cvnl_lang.verify.pipeline import estimate
-    from cvnl_lang.verify.pipeline.engine import Context
-    from cvnl_lang.verify.pipeline.ledger import Ledger
-    from cvnl_lang.verify.pipeline.numeric import NumericVerifier
-    from cvnl_lang.verify.pipeline.setup import build_candidates
+    from cvnl_lang.verify.steps import estimate
+    from cvnl_lang.verify.run.engine import Context
+    from cvnl_lang.verify.answers.ledger import Ledger
+    from cvnl_lang.verify.verifiers.numeric import NumericVerifier
+    from cvnl_lang.verify.run.candidates import build_candidates
     ir = load_model("examples/toy/toy2.net")
     der = derive(ir)
     ctx = Context(ir, der, build_candidates(ir, der), Ledger(NumericVerifier(1000)), eps=Fraction(1, 10 ** 4),
@@ -139,7 +139,7 @@ def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
     from cvnl_lang.compiler.passes.candidates import neural_candidate
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report import area
-    from cvnl_lang.verify.pipeline.numeric import _Compiled
+    from cvnl_lang.verify.verifiers.numeric import _Compiled
     ir = toy2()
     der = derive(ir)
     sub = ir.subsystem("A")

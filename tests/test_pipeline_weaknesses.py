@@ -9,12 +9,12 @@ from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.compiler.passes.candidates import neural_candidate
 from cvnl_lang.compiler.passes.derive import derive
 from cvnl_lang.semantics import load_model
-from cvnl_lang.verify.pipeline import chain as chain_mod
-from cvnl_lang.verify.pipeline import engine
-from cvnl_lang.verify.pipeline.ledger import Ledger
-from cvnl_lang.verify.pipeline.queries import relax_sources
-from cvnl_lang.verify.pipeline.setup import build_candidates
-from cvnl_lang.verify.pipeline.verifier import BuiltinVerifier
+from cvnl_lang.verify.steps import chain as chain_mod
+from cvnl_lang.verify.run import engine
+from cvnl_lang.verify.answers.ledger import Ledger
+from cvnl_lang.verify.steps.queries import relax_sources
+from cvnl_lang.verify.run.candidates import build_candidates
+from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_an_estimate_never_stands_in_for_a_certified_answer(toy, monkeypatch):
     """Even if the search's estimates claim success everywhere (a non-monotone or wrong guess), a level
     is reported only when the sound verifier certified the chain."""
     ctx, iso, local = toy
-    from cvnl_lang.verify.pipeline import estimate
+    from cvnl_lang.verify.steps import estimate
 
     monkeypatch.setattr(estimate.ChainEstimator, "chain", lambda self, start, target, **kw: (True, [start]))
     monkeypatch.setattr(estimate.ChainEstimator, "step", lambda self, v, target, bbox=None: {n: 0.0 for n in v})

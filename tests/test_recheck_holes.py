@@ -23,7 +23,7 @@ from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation, rec
 from cvnl_lang.verify.arb.evaluate import BoxEvaluator
 from cvnl_lang.verify.bnb_format import encode_array
 from cvnl_lang.verify.builtin import prove, sup
-from cvnl_lang.verify.pipeline.ledger import obligation_key
+from cvnl_lang.verify.answers.ledger import obligation_key
 from test_verifier_helpers import box_of, mlp_value_grad, obligation, random_mlp
 
 x, y = sp.symbols("S1.x1 S1.x2", real=True)
@@ -242,7 +242,7 @@ def test_obligation_key_tells_apart_what_packed_alike():
 def test_obligation_key_is_the_same_in_another_process(neural_case):
     ob, _ = neural_case
     code = ("import json, sys; from cvnl_lang.verify.arb import deserialize_obligation; "
-            "from cvnl_lang.verify.pipeline.ledger import obligation_key; "
+            "from cvnl_lang.verify.answers.ledger import obligation_key; "
             "print(obligation_key(deserialize_obligation(json.load(sys.stdin))))")
     text = json.dumps(serialize_obligation(ob))
     here = obligation_key(deserialize_obligation(json.loads(text)))

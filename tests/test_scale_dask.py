@@ -46,7 +46,7 @@ def model(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def local_run(model, tmp_path_factory):
-    from cvnl_lang.verify.pipeline.job import verify_model
+    from cvnl_lang.verify.run.job import verify_model
     out = tmp_path_factory.mktemp("local")
     spy = SpyExecutor()
     rc = verify_model(model, out, plots=False, executor=spy)

@@ -23,7 +23,7 @@ def add_arguments(p):
 
 def run(args) -> int:
     from cvnl_lang.commands.verify import machine_jobs, recheck_run
-    from cvnl_lang.verify.pipeline.job import load_ir, verify_model
+    from cvnl_lang.verify.run.job import load_ir, verify_model
     out = Path(args.out)
     ir = load_ir(Path(args.model))
     from cvnl_lang.commands.compile import write_outputs

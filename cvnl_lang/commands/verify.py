@@ -25,7 +25,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from cvnl_lang.verify.pipeline.job import verify_model
+    from cvnl_lang.verify.run.job import verify_model
     executor = None
     if args.scheduler:
         from cvnl_lang.verify.executors import DaskExecutor

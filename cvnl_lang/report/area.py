@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from cvnl_lang.compiler.obligation import Obligation
-from cvnl_lang.verify.pipeline.numeric import _Compiled
+from cvnl_lang.verify.verifiers.numeric import _Compiled
 
 DEFAULT_GRID = (1001, 2201)
 # V on the grid, per candidate and grid: kept for reuse (several steps measure the same candidate),
@@ -32,7 +32,7 @@ _cached_bytes = 0
 def _content_key(cand, sub, shape) -> str:
     """Equal for twins (subsystems equal up to names, vdp10's S4/S9 and S5/S6): their grids are
     the same numbers, computed once."""
-    from cvnl_lang.verify.pipeline.twins import canonical_key
+    from cvnl_lang.verify.answers.twins import canonical_key
     box = {s: (st.lo, st.hi) for s, st in zip(cand.symbols, sub.states)}  # the digest uses their text
     canon = canonical_key(Obligation("area", "box", tuple(cand.symbols), box, (), cand.V, None,
                                      functions=cand.functions))

@@ -13,7 +13,7 @@ from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, _s
 
 SOLVERS = ("builtin", "dreal", "z3", "cvc5")
 LEVEL_SEARCH = ("uniform", "per_subsystem", "both")
-LOCAL_GAINS = ("paper", "weighted", "both")   # Step 1's gain bounds (verify/pipeline/engine.py)
+LOCAL_GAINS = ("paper", "weighted", "both")   # Step 1's gain bounds (verify/run/engine.py)
 REACH_KINDS = ("quadratic", "neural", "polynomial", "sos", "weights")
 OPTION_KEYS = {  # key -> reader; all land in StrategyIR.options
     "timeout": "number", "max_iterations": "int", "level_search": "name", "tolerance": "number",

@@ -5,7 +5,7 @@ i.e. A_i'P_i + P_i A_i = -Q_i with Q_i = I + 2 alpha_i P_i (exact rationals): V_
 decays at least at rate 2 alpha_i, where alpha_i = f * a_i is a fraction f of the subsystem's decay
 rate a_i = -max Re eig(A_i). f = 0 is Q = I; f -> 1 gives the fastest decay and the worst
 conditioned P_i. The network picks f: the one whose P-weighted comparison matrix at the origin
-(Step 1's Λ' of verify/pipeline/local_weighted.py, evaluated with the couplings' Jacobians at 0 and
+(Step 1's Λ' of verify/steps/local_weighted.py, evaluated with the couplings' Jacobians at 0 and
 no nonlinear remainder) has the most negative rightmost eigenvalue. That is a float heuristic
 only: whatever P it picks, every bound Step 1 uses is then certified (or Step 1 fails).
 """
