@@ -16,11 +16,12 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any, Union
 
+from cvnl_lang import functions as _functions
 from cvnl_lang.diagnostics import Span
 
 IR_VERSION = 1
 
-FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "abs")
+FUNCTIONS = _functions.names()  # the elementary functions a model may call (cvnl_lang/functions.py)
 BINARY_OPS = ("+", "-", "*", "/")
 
 

@@ -9,10 +9,10 @@ from functools import lru_cache
 
 import sympy as sp
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.ir import Bin, Call, Expr, Neg, Num, Pow, SubsystemIR, Var
 
-_FUNCS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log,
-          "sqrt": sp.sqrt, "tanh": sp.tanh, "abs": sp.Abs}
+_FUNCS = functions.sympy_functions()
 
 
 @lru_cache(maxsize=None)

@@ -14,6 +14,7 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import Union
 
+from cvnl_lang import functions
 from cvnl_lang.compiler import ir
 
 # Exponents and literal sizes above these are not evaluated exactly: a fuzzer's `9^9^9` or
@@ -151,9 +152,7 @@ def approx_apply(op: str, *args: float | None) -> float | None:
         if op == "^":
             r = args[0] ** args[1]
             return r if isinstance(r, float) else math.nan  # a negative base to a fractional power
-        fn = {"sin": math.sin, "cos": math.cos, "tan": math.tan, "exp": math.exp, "log": math.log,
-              "sqrt": math.sqrt, "tanh": math.tanh, "abs": abs}[op]
-        return float(fn(args[0]))
+        return float(functions.python_function(op)(args[0]))
     except OverflowError:
         return math.inf
     except (ValueError, ZeroDivisionError):
@@ -222,12 +221,6 @@ def exact_call(fn: str, x: Fraction) -> Fraction | None:
     """Functions at the points where their value is rational (sin 0 = 0, exp 0 = 1, ...)."""
     if fn == "abs":
         return abs(x)
-    if fn in ("sin", "tan", "tanh"):
-        return Fraction(0) if x == 0 else None
-    if fn == "cos":
-        return Fraction(1) if x == 0 else None
-    if fn == "exp":
-        return Fraction(1) if x == 0 else None
     if fn == "log":
         if x <= 0:
             raise ZeroDivisionError("log of a non-positive number")
@@ -239,7 +232,8 @@ def exact_call(fn: str, x: Fraction) -> Fraction | None:
             return None
         p, q = _isqrt_exact(x.numerator), _isqrt_exact(x.denominator)
         return Fraction(p, q) if p is not None and q is not None else None
-    return None
+    row = functions.BY_NAME.get(fn)
+    return Fraction(row.at_zero) if row is not None and row.at_zero is not None and x == 0 else None
 
 
 def eval_at_origin(e: ir.Expr) -> Fraction | None:

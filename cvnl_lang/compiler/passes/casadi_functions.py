@@ -14,10 +14,11 @@ from __future__ import annotations
 import casadi as ca
 import sympy as sp
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.ir import SystemIR
 
-_UNARY = {sp.sin: ca.sin, sp.cos: ca.cos, sp.tan: ca.tan, sp.exp: ca.exp, sp.log: ca.log, sp.tanh: ca.tanh,
-          sp.Abs: ca.fabs}
+_UNARY = {cls: getattr(ca, functions.get(name).casadi) for cls, name in functions.sympy_classes().items()}
+_SQRT = getattr(ca, functions.get("sqrt").casadi)  # sympy writes sqrt(x) as x**(1/2)
 
 
 def sympy_to_casadi(e: sp.Expr, env: dict[sp.Symbol, ca.SX]) -> ca.SX:
@@ -42,7 +43,7 @@ def sympy_to_casadi(e: sp.Expr, env: dict[sp.Symbol, ca.SX]) -> ca.SX:
         if isinstance(ex, sp.Integer):
             return ca.constpow(base, int(ex))
         if ex == sp.Rational(1, 2):
-            return ca.sqrt(base)
+            return _SQRT(base)
         return ca.power(base, sympy_to_casadi(ex, env))
     if isinstance(e, sp.Function) and e.func in _UNARY:
         return _UNARY[e.func](sympy_to_casadi(e.args[0], env))

@@ -14,34 +14,19 @@ import numpy as np
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.directional import split_directional
 
 from . import forms, netforms
-from .forms import Constant, ONE, UNIT
+from .elementary import RULES
+from .forms import Constant, ONE
 from .network import bound_network, partial_position
 
 arb = flint.arb
 PREC = 106
 
-
-def _sign(x: arb) -> arb:
-    """A ball containing every slope of |.| on x."""
-    if x > 0:
-        return ONE
-    if x < 0:
-        return -ONE
-    return UNIT
-
-
-_UNARY = {
-    sp.tanh: (arb.tanh, lambda x: x.sech() ** 2),
-    sp.exp: (arb.exp, arb.exp),
-    sp.log: (arb.log, lambda x: ONE / x),
-    sp.sin: (arb.sin, arb.cos),
-    sp.cos: (arb.cos, lambda x: -x.sin()),
-    sp.tan: (arb.tan, lambda x: ONE + x.tan() ** 2),
-    sp.Abs: (abs, _sign),
-}
+# sympy function class -> (phi, dphi) of the table's arb rules (``elementary``)
+_UNARY = {cls: (RULES[name].phi, RULES[name].dphi) for cls, name in functions.sympy_classes().items()}
 
 
 def _rational(q: sp.Rational) -> arb:

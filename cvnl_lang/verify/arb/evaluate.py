@@ -17,13 +17,14 @@ import flint
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.directional import split_directional
 
+from .elementary import NAN, RULES, imono, imul, ipow
 from .network import bound_network, partial_position
 
 arb = flint.arb
 PREC = 106
-NAN = arb.nan()
 
 
 def _q(x: Fraction) -> arb:
@@ -36,40 +37,6 @@ def _finite(b: arb) -> bool:
 
 def _from_interval(lo: arb, hi: arb) -> arb:
     return arb.union(lo, hi)
-
-
-def imul(X: arb, Y: arb) -> arb:
-    """Interval (endpoint) product: tighter than the ball product, which adds r1 r2."""
-    if not (X.is_finite() and Y.is_finite()):
-        return NAN
-    a, b, c, d = X.lower(), X.upper(), Y.lower(), Y.upper()
-    out = a * c
-    for p in (a * d, b * c, b * d):
-        out = out.union(p)
-    return out
-
-
-def imono(X: arb, phi) -> arb:
-    """phi(X) for non-decreasing phi, from the endpoints."""
-    if not X.is_finite():
-        return NAN
-    return phi(X.lower()).union(phi(X.upper()))
-
-
-def ipow(X: arb, n: int) -> arb:
-    if not X.is_finite():
-        return NAN
-    if n % 2:
-        return imono(X, lambda x: x ** n)
-    lo = arb(0) if X.contains(0) else X.abs_lower()
-    return (lo ** n).union(X.abs_upper() ** n)
-
-
-def isech2(X: arb) -> arb:
-    if not X.is_finite():
-        return NAN
-    lo = arb(0) if X.contains(0) else X.abs_lower()
-    return (lo.sech() ** 2).union(X.abs_upper().sech() ** 2)
 
 
 class Form:
@@ -189,18 +156,6 @@ class BoxEvaluator:
             return X, f
         if isinstance(e, sp.Pow):
             return self._pow(e)
-        if isinstance(e, sp.tanh):
-            return self._fn(e, lambda x: x.tanh(), isech2, mono=True)
-        if isinstance(e, sp.exp):
-            return self._fn(e, lambda x: x.exp(), lambda x: imono(x, arb.exp), mono=True)
-        if isinstance(e, sp.log):
-            return self._fn(e, lambda x: x.log() if x > 0 else NAN, lambda x: 1 / x if x > 0 else NAN)
-        if isinstance(e, sp.sin):
-            return self._fn(e, lambda x: x.sin(), lambda x: x.cos())
-        if isinstance(e, sp.cos):
-            return self._fn(e, lambda x: x.cos(), lambda x: -x.sin())
-        if isinstance(e, sp.tan):
-            return self._fn(e, lambda x: x.tan(), lambda x: 1 + x.tan() ** 2)
         if isinstance(e, sp.Abs):
             X, f = self.eval(e.args[0])
             if X >= 0:
@@ -217,6 +172,10 @@ class BoxEvaluator:
                     self.normalise(-f.c + h, [-x for x in f.g], arb(f.r) + h))
             best = side if self.frange(side).rad() < self.frange(const).rad() else const
             return _from_interval(arb(0), Y), best
+        name = functions.needs_name(type(e))
+        if name is not None:
+            rule = RULES[name]
+            return self._fn(e, rule.phi, rule.dphi, mono=rule.mono)
         if isinstance(e, AppliedUndef):
             st = self._mlp(e)
             return st["V"]

@@ -11,7 +11,7 @@ import weakref
 
 import flint
 
-from .evaluate import imono, imul, isech2
+from .elementary import imono, imul, isech2
 
 arb = flint.arb
 arb_mat = flint.arb_mat

@@ -7,7 +7,8 @@ is the operator and whose integer arguments index earlier nodes:
     ["num", "p/q"]              an exact rational (also for sympy Floats: their exact binary value)
     ["const", "pi" | "E"]
     ["add", i, j, ...]  ["mul", i, j, ...]  ["pow", base, exponent]
-    ["fn", "sin"|"cos"|"tan"|"exp"|"log"|"tanh"|"abs", i]
+    ["fn", NAME, i]             NAME a function of cvnl_lang.functions that sympy keeps as a function
+                                (sin, atan, abs, ...; sqrt is a "pow")
     ["apply", "V_S1", i, j, ...]            a neural function applied to argument nodes
     ["deriv", "V_S1", [i, j, ...], k]       d V_S1(args) / d args[k]  (args are symbol nodes)
 
@@ -30,14 +31,14 @@ import numpy as np
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.obligation import Constraint, NeuralFunction, Obligation
 
 from .network import NetworkError, check_network
 
 FORMAT = "cvnl.obligation/1"
-_FNS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log, "tanh": sp.tanh,
-        "abs": sp.Abs}
-_FN_NAMES = {v: k for k, v in _FNS.items()}
+_FN_NAMES = functions.sympy_classes()
+_FNS = {v: k for k, v in _FN_NAMES.items()}
 
 
 class SerialisationError(ValueError):

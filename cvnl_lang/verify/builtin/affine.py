@@ -16,12 +16,15 @@ is what the next nonlinear step linearises over -- products and curvature go to 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 
+from cvnl_lang import functions
+
 from . import interval as iv
-from .program import Program
-from .rounding import INF, U, dn, lib_dn, lib_up, mid_rad, sanitize, up, up_sum
+from .program import Program, compile_program
+from .rounding import INF, U, dn, mid_rad, sanitize, up, up_sum
 
 GAM = 2.0 * U
 
@@ -138,42 +141,50 @@ def _d_sech2(Hx):
     return dn(-2.0 * p[1]), up(-2.0 * p[0])
 
 
+# Enclosures of phi' over a hull written out: 1/x's, and tanh's, whose sech^2 = 1 - tanh^2 is kept
+# in [0, 1]; every table function's derivative is otherwise enclosed from its row
+# (``table_derivative``).
+DERIVATIVE = {"tanh": _d_tanh, "inv": lambda Hx: iv.i_neg(iv.i_inv(iv.i_powi(Hx, 2)))}
+# abs is not differentiable at 0: it has its own rule in eval_affine
+MEAN_VALUE_OPS = frozenset({"powi", "inv"} | set(functions.names())) - {"abs"}
+
+
+@lru_cache(maxsize=None)
+def _derivative_program(name: str) -> Program:
+    import sympy as sp
+
+    t = sp.Symbol("t", real=True)
+    return compile_program((t,), [functions.get(name).derivative(sp, t)], {})
+
+
+def table_derivative(name: str, Hx):
+    """An enclosure of phi' over the hull Hx by interval evaluation of the table's derivative
+    expression. The mean-value theorem needs phi differentiable on the hull: a hull reaching the
+    end of phi's domain gets no enclosure (the derivative expression may be finite beyond it)."""
+    prog = _derivative_program(name)
+    lo, hi = Hx
+    vals, _ = iv.eval_intervals(prog, {}, lo.reshape(-1, 1), hi.reshape(-1, 1))
+    dlo, dhi = (v.reshape(lo.shape) for v in vals[prog.outputs[0]])
+    m = functions.get(name).monotone
+    if m is not None and m.domain_lo is not None:
+        bad = lo <= m.domain_lo
+        dlo, dhi = torch.where(bad, -INF, dlo), torch.where(bad, INF, dhi)
+    return dlo, dhi
+
+
 def a_func(op: str, a: Aff, Xa, h, n: int | None = None) -> Aff:
     """phi(a) for a named unary op, via the mean-value form."""
     Hx = hull_with_center(a, Xa)
     cc = (a.c, a.c)
-    if op == "tanh":
-        vc, d = iv.i_tanh(cc), _d_tanh(Hx)
-    elif op == "sech2":
+    if op == "sech2":
         vc, d = iv.i_sech2_from_tanh(iv.i_tanh(cc)), _d_sech2(Hx)
-    elif op == "exp":
-        vc = iv.i_exp(cc)
-        d = iv.i_exp(Hx)
-    elif op == "log":
-        vc, d = iv.i_log(cc), iv.i_inv(Hx)
-        bad = Hx[0] <= 0
-        d = (torch.where(bad, -INF, d[0]), torch.where(bad, INF, d[1]))
-    elif op == "sqrt":
-        vc = iv.i_sqrt(cc)
-        s = iv.i_sqrt(Hx)
-        d = iv.i_inv(iv.i_scale(s, torch.tensor(2.0, dtype=s[0].dtype)))
-        bad = Hx[0] <= 0
-        d = (torch.where(bad, -INF, d[0]), torch.where(bad, INF, d[1]))
-    elif op == "inv":
-        vc = iv.i_inv(cc)
-        d = iv.i_neg(iv.i_inv(iv.i_powi(Hx, 2)))
-    elif op == "sin":
-        vc, d = iv.i_sin(cc), iv.i_cos(Hx)
-    elif op == "cos":
-        vc, d = iv.i_cos(cc), iv.i_neg(iv.i_sin(Hx))
-    elif op == "tan":
-        vc = iv.i_tan(cc)
-        t = iv.i_tan(Hx)
-        d = iv.i_add(iv.i_powi(t, 2), (torch.ones_like(t[0]), torch.ones_like(t[0])))
     elif op == "powi":
         vc = iv.i_powi(cc, n)
         p = iv.i_powi(Hx, n - 1) if n > 2 else Hx
         d = iv.i_scale(p, torch.tensor(float(n), dtype=Hx[0].dtype))
+    elif op in MEAN_VALUE_OPS:
+        vc = iv.UNARY_I[op](cc)
+        d = DERIVATIVE[op](Hx) if op in DERIVATIVE else table_derivative(op, Hx)
     else:
         raise ValueError(op)
     return a_unary(a, Xa, vc[0], vc[1], d[0], d[1], h)
@@ -285,7 +296,7 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
             f = a_neg(forms[A[0]])
         elif op == "mul":
             f = a_mul(forms[A[0]], forms[A[1]], X[A[0]], X[A[1]], h)
-        elif op in ("powi", "inv", "sqrt", "exp", "log", "sin", "cos", "tan", "tanh"):
+        elif op in MEAN_VALUE_OPS:
             f = a_func(op, forms[A[0]], X[A[0]], h, nd.data)
         elif op == "abs":
             Xa = X[A[0]]

@@ -11,6 +11,8 @@ import math
 
 import torch
 
+from cvnl_lang import functions
+
 from .program import Program
 from .rounding import F64, INF, dn, lib_dn, lib_up, mid_rad, sanitize, up, up_sum
 
@@ -80,20 +82,17 @@ def i_monotone(a, fn, lo_clamp=None, hi_clamp=None, domain_lo=None, strict=False
     return sanitize(rlo, rhi)
 
 
-def i_tanh(a):
-    return i_monotone(a, torch.tanh, -1.0, 1.0)
+def monotone_enclosure(row: functions.Function):
+    """The enclosure of a non-decreasing table function from the two ends of each box: the library
+    values rounded outward, clamped to the row's range, and no enclosure where the box leaves the
+    domain (``functions.Monotone``)."""
+    fn, m = getattr(torch, row.torch), row.monotone
 
+    def enclose(a):
+        return i_monotone(a, fn, m.range_lo, m.range_hi, m.domain_lo, m.strict)
 
-def i_exp(a):
-    return i_monotone(a, torch.exp, 0.0)
-
-
-def i_sqrt(a):
-    return i_monotone(a, torch.sqrt, 0.0, None, 0.0, False)
-
-
-def i_log(a):
-    return i_monotone(a, torch.log, None, None, 0.0, True)
+    enclose.__name__ = enclose.__qualname__ = f"i_{row.name}"
+    return enclose
 
 
 # pi/2 lies strictly between these two consecutive floats (math.pi is below pi by ~1.2e-16)
@@ -217,8 +216,12 @@ def i_mlp_dir(nf_weights, st, t):
     return torch.where(bad, acc[0], lo), torch.where(bad, acc[1], hi)
 
 
-UNARY_I = {"neg": i_neg, "inv": i_inv, "sqrt": i_sqrt, "exp": i_exp, "log": i_log, "sin": i_sin,
-           "cos": i_cos, "tan": i_tan, "tanh": i_tanh, "abs": i_abs}
+# The table functions that are not monotone, each with its own enclosure; every other one is
+# enclosed from its Monotone row.
+DEDICATED = {"sin": i_sin, "cos": i_cos, "tan": i_tan, "abs": i_abs}
+UNARY_I = {"neg": i_neg, "inv": i_inv,
+           **{f.name: monotone_enclosure(f) if f.monotone is not None else DEDICATED[f.name] for f in functions.TABLE}}
+i_tanh = UNARY_I["tanh"]   # also the networks' activation (i_mlp, and the affine pass)
 
 
 def eval_intervals(prog: Program, weights, lo: torch.Tensor, hi: torch.Tensor):

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import torch
 
-_UNARY = {"neg": torch.neg, "inv": torch.reciprocal, "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log,
-          "sin": torch.sin, "cos": torch.cos, "tan": torch.tan, "tanh": torch.tanh, "abs": torch.abs}
+from cvnl_lang import functions
+
+_UNARY = {"neg": torch.neg, "inv": torch.reciprocal, **{f.name: getattr(torch, f.torch) for f in functions.TABLE}}
 
 
 def _mlp(layers, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

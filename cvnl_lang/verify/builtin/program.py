@@ -22,11 +22,12 @@ from typing import Any
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang import functions as _functions
 from cvnl_lang.compiler.directional import split_directional
 from cvnl_lang.compiler.obligation import NeuralFunction
 
-UNARY = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.exp: "exp", sp.log: "log",
-         sp.tanh: "tanh", sp.Abs: "abs"}
+# sympy function class -> op; every table function is an op (sqrt too, built from x**(1/2) in _pow)
+UNARY = _functions.sympy_classes()
 
 
 class UnsupportedExpression(ValueError):
@@ -35,7 +36,7 @@ class UnsupportedExpression(ValueError):
 
 @dataclass(frozen=True)
 class Node:
-    op: str                 # const var add neg mul powi inv sqrt exp log sin cos tan tanh abs mlp mlp_out mlp_dir
+    op: str                 # const var add neg mul powi inv, a function of cvnl_lang.functions, mlp mlp_out mlp_dir
     args: tuple[int, ...]   # indices of earlier nodes; mlp_dir: (mlp node, t_1, ..., t_n)
     data: Any = None        # const: (lo, hi); var: index; powi: n; mlp: NeuralFunction; mlp_out: k
 

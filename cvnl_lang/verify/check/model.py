@@ -1,7 +1,7 @@
 """The model and candidates as the checker reads them from certificate.json, rebuilt node by node.
 
-Nothing here is shared with the compiler: the IR's JSON expressions become sympy through this
-module's own translator (exact rationals from the decimal text, never ``sympify``), and each
+Nothing here is shared with the compiler but the table of function names (cvnl_lang.functions):
+the IR's JSON expressions become sympy through this module's own translator (exact rationals from the decimal text, never ``sympify``), and each
 candidate's V is rebuilt from the certificate's exact data (P, the network's float64 weights, the
 polynomial's terms).
 """
@@ -13,12 +13,12 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.obligation import NeuralFunction
 
 from .errors import CheckFailure
 
-_FUNCS = {"sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "exp": sp.exp, "log": sp.log, "sqrt": sp.sqrt,
-          "tanh": sp.tanh, "abs": sp.Abs}
+_FUNCS = functions.sympy_functions()
 _MAX_NUMBER_TEXT = 400
 
 

@@ -40,7 +40,12 @@ def _z3(path: str, timeout_ms: int) -> None:
         print(f"reason: {s.reason_unknown()}")
 
 
-_TRANSCENDENTAL = ("exp", "sin", "cos", "cvnl_tanh", "log", "tan")
+def _transcendental_symbols() -> tuple[str, ...]:
+    """How the cvc5 files spell the transcendental functions (native, macro or declared name);
+    read from the table alone, so a solver child does not import the printer (and sympy)."""
+    from cvnl_lang import functions
+
+    return tuple(functions.smt_spelling(f.name, "cvc5") for f in functions.TABLE if f.transcendental)
 
 
 def _cvc5(path: str, timeout_ms: int) -> None:
@@ -52,7 +57,7 @@ def _cvc5(path: str, timeout_ms: int) -> None:
     s.setOption("produce-models", "true")
     with open(path, encoding="utf-8") as fh:
         text = fh.read()
-    if not any(f"({fn} " in text for fn in _TRANSCENDENTAL):
+    if not any(f"({fn} " in text for fn in _transcendental_symbols()):
         # cylindrical algebraic coverings: complete for polynomial real arithmetic (cvc5's default
         # incremental linearisation often times out on small polynomial problems); not for exp/sin
         s.setOption("nl-cov", "true")

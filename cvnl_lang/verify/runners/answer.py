@@ -3,19 +3,23 @@
 PROVED: the negation is unsatisfiable. REFUTED: a genuine counterexample (``point``, state name -> value text;
 ``exact`` False when a value is a decimal approximation of an exact algebraic model value). DELTA_SAT: a
 delta-complete solver found a box where the delta-weakened negation holds: only a *candidate* counterexample, never
-a proof or a refutation. UNKNOWN, TIMEOUT, ERROR: no conclusion.
+a proof or a refutation. UNKNOWN, TIMEOUT, ERROR: no conclusion. The kinds are ``contract.Status``
+members (equal to their names as plain strings).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-PROVED, REFUTED, DELTA_SAT, UNKNOWN, TIMEOUT, ERROR = "PROVED", "REFUTED", "DELTA_SAT", "UNKNOWN", "TIMEOUT", "ERROR"
+from cvnl_lang.verify.contract import Status
+
+PROVED, REFUTED, DELTA_SAT, UNKNOWN, TIMEOUT, ERROR = (Status.PROVED, Status.REFUTED, Status.DELTA_SAT, Status.UNKNOWN,
+                                                       Status.TIMEOUT, Status.ERROR)
 ANSWER_KINDS = (PROVED, REFUTED, DELTA_SAT, UNKNOWN, TIMEOUT, ERROR)
 
 
 @dataclass
 class Answer:
-    kind: str
+    kind: Status
     point: dict[str, str] = field(default_factory=dict)              # REFUTED: a model
     box: dict[str, tuple[str, str]] = field(default_factory=dict)    # DELTA_SAT: the candidate box
     message: str = ""
@@ -25,6 +29,7 @@ class Answer:
     def __post_init__(self):
         if self.kind not in ANSWER_KINDS:
             raise ValueError(f"unknown answer kind {self.kind}")
+        self.kind = Status(self.kind)
 
     @property
     def proved(self) -> bool:

@@ -30,6 +30,14 @@ def declared_uninterpreted(path: Path) -> list[str]:
     return []
 
 
+def interpreted_functions(dialect_name: str) -> frozenset[str]:
+    """The elementary functions a dialect's files give their real meaning (native or defined exactly)."""
+    from cvnl_lang.compiler.backends.smtlib.dialects import dialect
+
+    d = dialect(dialect_name)
+    return frozenset(d.native) | frozenset(d.defined)
+
+
 class Runner:
     name = "?"
     dialect = "?"

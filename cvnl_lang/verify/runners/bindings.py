@@ -7,7 +7,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from cvnl_lang.verify.runners.answer import ERROR, PROVED, REFUTED, UNKNOWN, Answer
-from cvnl_lang.verify.runners.base import Runner
+from cvnl_lang.verify.runners.base import Runner, interpreted_functions
 
 
 def parse_protocol(stdout: str, stderr: str) -> Answer:
@@ -61,7 +61,7 @@ class Z3Runner(_BindingRunner):
     name = "z3"
     dialect = "z3"
     module = "z3"
-    functions = frozenset({"abs"})  # tanh/exp/sin are uninterpreted in the z3 dialect: unsat only
+    functions = interpreted_functions("z3")  # tanh/exp/sin ... are uninterpreted there: unsat only
     delta_complete = False
     how_to_install = "pip install z3-solver"
 
@@ -76,7 +76,7 @@ class Cvc5Runner(_BindingRunner):
     name = "cvc5"
     dialect = "cvc5"
     module = "cvc5"
-    functions = frozenset({"exp", "sin", "cos", "abs", "tanh"})
+    functions = interpreted_functions("cvc5")
     delta_complete = False
     how_to_install = "pip install cvc5"
 

@@ -15,7 +15,7 @@ import subprocess
 from pathlib import Path
 
 from cvnl_lang.verify.runners.answer import DELTA_SAT, ERROR, PROVED, Answer
-from cvnl_lang.verify.runners.base import Runner
+from cvnl_lang.verify.runners.base import Runner, interpreted_functions
 
 _BOX_LINE = re.compile(r"^\s*(\S+)\s*:\s*\[\s*([^,\]]+)\s*,\s*([^\]]+?)\s*\]")
 
@@ -23,7 +23,7 @@ _BOX_LINE = re.compile(r"^\s*(\S+)\s*:\s*\[\s*([^,\]]+)\s*,\s*([^\]]+?)\s*\]")
 class DrealRunner(Runner):
     name = "dreal"
     dialect = "dreal"
-    functions = frozenset({"tanh", "exp", "log", "sin", "cos", "tan", "sqrt", "abs"})
+    functions = interpreted_functions("dreal")
     delta_complete = True
     how_to_install = ("install dReal 4 (https://github.com/dreal/dreal4) and put `dreal` on PATH, "
                       "or set CVNL_DREAL=/path/to/dreal")

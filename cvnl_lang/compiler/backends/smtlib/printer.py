@@ -12,12 +12,12 @@ from fractions import Fraction
 import sympy as sp
 from sympy.core.function import AppliedUndef
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.backends.smtlib.dialects import Dialect
 from cvnl_lang.compiler.backends.smtlib.numerals import real_literal
 
 _SIMPLE = re.compile(r"^[A-Za-z~!$%^&*_+=<>?/\-][A-Za-z0-9~!$%^&*_+=<>.?/\-]*$")
-_FUNC_NAMES = {sp.sin: "sin", sp.cos: "cos", sp.tan: "tan", sp.exp: "exp", sp.log: "log", sp.tanh: "tanh",
-               sp.Abs: "abs"}
+_FUNC_NAMES = functions.sympy_classes()
 # Integer powers up to this are written as products (every dialect reads '*'; not every one reads '^').
 MAX_EXPANDED_POWER = 64
 
@@ -72,12 +72,11 @@ class Printer:
 
     def call(self, fn: str, arg: str) -> str:
         """An elementary function application in this dialect (native, defined macro or uninterpreted)."""
+        d = self.dialect
+        if fn not in d.native and fn not in d.defined and fn not in d.uninterpreted:
+            raise UnsupportedTerm(f"{fn} is not available in the {d.name} dialect")
         self.used.add(fn)
-        if fn in self.dialect.native or fn in self.dialect.uninterpreted:
-            return f"({fn} {arg})"
-        if fn in self.dialect.defined:
-            return f"({self.dialect.defined[fn][0]} {arg})"
-        raise UnsupportedTerm(f"{fn} is not available in the {self.dialect.name} dialect")
+        return f"({d.spelling(fn)} {arg})"
 
     def _mul(self, e: sp.Mul) -> str:
         coeff, rest = e.as_coeff_mul()

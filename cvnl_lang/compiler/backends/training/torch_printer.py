@@ -12,17 +12,16 @@ import keyword
 import re
 from fractions import Fraction
 
+from cvnl_lang import functions
 from cvnl_lang.compiler.ir import Bin, Call, Expr, Neg, Num, Pow, SubsystemIR, Var, expr_vars
 from cvnl_lang.diagnostics import Diagnostic, ModelError
 
 # Python precedence levels we need (higher binds tighter).
 _ADD, _MUL, _UNARY, _POW, _ATOM = 1, 2, 3, 4, 5
 _BIN_LEVEL = {"+": _ADD, "-": _ADD, "*": _MUL, "/": _MUL}
-_TORCH_FUNCS = {"sin": "torch.sin", "cos": "torch.cos", "tan": "torch.tan", "exp": "torch.exp",
-                "log": "torch.log", "sqrt": "torch.sqrt", "tanh": "torch.tanh", "abs": "torch.abs"}
+_TORCH_FUNCS = {f.name: f"torch.{f.torch}" for f in functions.TABLE}
 # A call whose argument holds no state is a plain number: torch functions reject Python floats.
-_MATH_FUNCS = {"sin": "math.sin", "cos": "math.cos", "tan": "math.tan", "exp": "math.exp",
-               "log": "math.log", "sqrt": "math.sqrt", "tanh": "math.tanh", "abs": "abs"}
+_MATH_FUNCS = {f.name: f.python for f in functions.TABLE}
 _DECIMAL = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 _INTEGER = re.compile(r"^[+-]?\d+$")
 # Names the script itself uses; a state called like one of these gets a neutral local name.
