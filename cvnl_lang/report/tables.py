@@ -58,7 +58,7 @@ def build_report(ctx, outcome) -> dict:
             "timings": outcome.timings, "wall_s": outcome.wall_s, "notes": outcome.notes,
             "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits,
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
-            "twinned": getattr(outcome.ledger, "twinned", 0),
+            "twinned": outcome.ledger.twinned,
             "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
 
 

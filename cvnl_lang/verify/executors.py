@@ -6,13 +6,15 @@ travels as a pickle (sympy expressions, numpy weight arrays, exact Fractions: al
 ``check_round_trip`` shows it) and each worker runs exactly the local
 ``cvnl_lang.verify.builtin.sup`` / ``prove`` on it, with one torch thread. So a cluster answers
 what the local process would, result for result, in the order given: the executor only changes
-where the work runs, never what is proved.
+where the work runs, never what is proved. An executor is a ``contract.Executor``; its results are
+the built-in verifier's own (``builtin.SupResult`` / ``builtin.ProofResult``), which
+``BuiltinVerifier`` turns into the contract's.
 
 Public API::
 
     DaskExecutor(address_or_client, *, connect_timeout_s=10.0)
-        .sup_many(obs, tol, options) -> list[SupResult]
-        .prove_many(obs, options) -> list[ProofResult]
+        .sup_many(obs, tol, options) -> list[builtin.SupResult]
+        .prove_many(obs, options) -> list[builtin.ProofResult]
         .run_commands([(cmd, env)]) -> [(rc, stdout, stderr)]   # training scripts (`cvnlc train --scheduler`)
         .close();  usable as a context manager
     local_cluster(n_workers=2) -> context manager yielding a DaskExecutor on a loopback LocalCluster
@@ -160,7 +162,7 @@ def check_round_trip(objs) -> None:
     content digest as the ledger's memo key (id, box, region, goal, bound, weights) and a
     structurally equal sympy goal. (Pickled bytes are not compared: sympy's caches make them
     differ between equal expressions.)"""
-    from cvnl_lang.verify.answers.ledger import obligation_key
+    from cvnl_lang.verify.answers.entry import obligation_key
     try:
         import cloudpickle
     except ImportError:

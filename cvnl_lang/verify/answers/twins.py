@@ -20,6 +20,10 @@ import sympy as sp
 from sympy.core.function import AppliedUndef
 
 from cvnl_lang.compiler.obligation import Obligation
+from cvnl_lang.verify.contract import Answer
+
+# answers a twin may take over (with their leaf certificate; UNKNOWN is retried, REFUTED has no leaves)
+SHARED_ANSWERS = (Answer.PROVED, Answer.BOUNDED, Answer.EMPTY)
 
 
 def canonical_key(ob: Obligation) -> str | None:
@@ -83,7 +87,7 @@ class TwinRegistry:
         return self._digest_of[key]
 
     def register(self, key: str, entry) -> None:
-        if entry.answer in ("PROVED", "BOUNDED", "EMPTY") and shareable(entry.certificate):
+        if entry.answer in SHARED_ANSWERS and shareable(entry.certificate):
             d = self.digest(key, entry.obligation)
             if d is not None:
                 with self._lock:

@@ -57,7 +57,7 @@ Unsupported sympy constructs raise ``UnsupportedExpression`` (a ValueError) nami
 """
 from __future__ import annotations
 
-from .levels import LevelResult, inf_level_violating, min_on_box_boundary, min_value
+from .extreme_levels import LevelResult, inf_level_violating, min_on_box_boundary, min_value
 from .parallel import prove_many, sup_many
 from .program import UnsupportedExpression
 from .search import ProofResult, SupResult, VerifierOptions, prove, sup

@@ -24,7 +24,7 @@ def _log_cost(ob, cpu0: float, res) -> None:
     path = os.environ.get(OBLIGATION_LOG)
     if path:
         with open(path, "a") as fh:
-            fh.write(f"{ob.id}\t{ob.kind}\t{time.process_time() - cpu0:.3f}\t{getattr(res, 'boxes_processed', '')}\n")
+            fh.write(f"{ob.id}\t{ob.kind}\t{time.process_time() - cpu0:.3f}\t{res.boxes_processed}\n")
 
 
 def _prove_one(args):

@@ -10,18 +10,19 @@ import torch
 
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.verify.bnb_format import leaf_count
+from cvnl_lang.verify.contract import Status
 
-from .certificate import make_certificate
+from .leaf_certificate import make_certificate
 from .confirm import confirmed_witness, confirms_violation
 from .evaluator import Evaluator
 
 
 # candidate witnesses per sup batch evaluated rigorously, after a plain-float screen of all of them
 WITNESS_PICKS = 64
-# A batch costs ~16 ms however small (hundreds of torch calls) plus ~50 us per box (2x30 network):
+# A batch has a fixed cost however small (hundreds of torch calls), large next to its cost per box:
 # while few boxes are left to split, each is bisected repeatedly (the same rule, so the leaves are
-# still those of repeated bisection) until the batch has about this many boxes (1024 beat 256 by
-# ~17% on gain queries, at ~1% more leaves).
+# still those of repeated bisection) until the batch has about this many boxes. The few extra
+# leaves this makes cost less than the many small batches it saves.
 MIN_BATCH = 1024
 MAX_SPLIT_DEPTH = 4
 
@@ -41,7 +42,8 @@ class VerifierOptions:
     min_width: float = 1e-9          # a box narrower than this on every edge is not split
     time_limit_s: float = 60.0
     chunk: int = 8192                # boxes per torch batch
-    threads: int = 1                 # torch.set_num_threads; 2 threads were 20x slower on these VMs
+    threads: int = 1                 # torch.set_num_threads; one: on these batch sizes more threads cost
+                                     # more than they save (parallel work goes to worker processes)
     certificate: bool = True         # collect the leaf boxes
     probes: int = 256                # box centres tried as counterexamples per batch (prove)
     separable: bool = True           # split product goals over independent variable groups (>= 3 vars)
@@ -49,7 +51,10 @@ class VerifierOptions:
 
 @dataclass
 class ProofResult:
-    status: str                                    # PROVED | REFUTED | UNKNOWN
+    """The built-in verifier's decision of a claim (the pipeline receives it as a
+    ``contract.ProofResult`` from ``verifiers.builtin``)."""
+
+    status: Status                                 # PROVED | REFUTED | UNKNOWN
     counterexample: dict[str, float] | None = None
     leaves: int = 0
     boxes_processed: int = 0
@@ -58,9 +63,15 @@ class ProofResult:
     reason: str | None = None
     counterexample_value: float | None = None      # a certified lower bound of the goal there
 
+    def __post_init__(self):
+        self.status = Status(self.status)
+
 
 @dataclass
 class SupResult:
+    """The built-in verifier's bounds of a sup (the pipeline receives them as a
+    ``contract.SupResult`` from ``verifiers.builtin``)."""
+
     lower: float                                   # from a feasible witness; -inf if none
     upper: float                                   # sound: sup <= upper
     empty: bool = False
