@@ -127,6 +127,7 @@ def test_compile_accepts_and_stores_levels(tmp_path):
     assert rc == 3 and "E307" in err and not (tmp_path / "p/ir.json").exists()
 
 
+@pytest.mark.slow
 def test_check_in_a_fresh_process_is_fast_and_imports_no_sympy_or_torch():
     """`cvnlc check` costs well under a second of CPU (start-up included). Wall time is only
     bounded loosely: the test machine's cores are shared, so wall time measures the neighbours."""

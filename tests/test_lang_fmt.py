@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from cvnl_lang.cli import main
 from cvnl_lang.diagnostics import ModelError
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.syntax.parser import parse_file, parse_text
 from cvnl_lang.syntax.unparse import format_module
 
@@ -90,66 +90,67 @@ numbers = st.builds(lambda i, frac, exp: f"{i}{frac}{exp}", st.integers(0, 10**6
                     st.sampled_from(["", "e3", "e-3", "E+2", "e0"]))
 strings = st.sampled_from(["", "a.pt", "nets/{name}.npz", "x y", "LEVELS.json"])
 
-leaves = st.one_of(numbers.map(ast.Number), names.map(ast.Name))
+leaves = st.one_of(numbers.map(nodes.Number), names.map(nodes.Name))
 
 
 def _compound(children):
     return st.one_of(
-        st.builds(ast.Binary, st.sampled_from("+-*/"), children, children),
-        st.builds(ast.Neg, children),
-        st.builds(ast.Power, children, children),
-        st.builds(ast.Index, children, children),
-        st.builds(ast.Member, children, names),
-        st.builds(ast.Call, names, st.lists(children, max_size=3).map(tuple)),
-        st.builds(ast.SumOver, names, children, children, children),
-        st.builds(ast.ListLiteral, st.lists(children, max_size=3).map(tuple)),
+        st.builds(nodes.Binary, st.sampled_from("+-*/"), children, children),
+        st.builds(nodes.Neg, children),
+        st.builds(nodes.Power, children, children),
+        st.builds(nodes.Index, children, children),
+        st.builds(nodes.Member, children, names),
+        st.builds(nodes.Call, names, st.lists(children, max_size=3).map(tuple)),
+        st.builds(nodes.SumOver, names, children, children, children),
+        st.builds(nodes.ListLiteral, st.lists(children, max_size=3).map(tuple)),
     )
 
 
 exprs = st.recursive(leaves, _compound, max_leaves=6)
-lvalues = st.builds(ast.LValue, names, st.lists(exprs, max_size=2).map(tuple))
-ders = st.builds(ast.Der, lvalues, st.sampled_from(["=", "+="]), exprs)
-loop_sources = st.one_of(st.builds(ast.RangeSource, exprs, exprs), st.builds(ast.ListSource, exprs))
+lvalues = st.builds(nodes.LValue, names, st.lists(exprs, max_size=2).map(tuple))
+ders = st.builds(nodes.Der, lvalues, st.sampled_from(["=", "+="]), exprs)
+loop_sources = st.one_of(st.builds(nodes.RangeSource, exprs, exprs), st.builds(nodes.ListSource, exprs))
 loop_vars = st.lists(names, min_size=1, max_size=3).map(tuple)
-simple_body = st.one_of(st.builds(ast.StateDecl, lvalues, exprs, exprs), ders,
-                        st.builds(ast.Param, names, exprs))
-body_stmts = st.recursive(simple_body, lambda ch: st.builds(ast.For, loop_vars, loop_sources,
+simple_body = st.one_of(st.builds(nodes.StateDecl, lvalues, exprs, exprs), ders,
+                        st.builds(nodes.Param, names, exprs))
+body_stmts = st.recursive(simple_body, lambda ch: st.builds(nodes.For, loop_vars, loop_sources,
                                                             st.lists(ch, max_size=3).map(tuple)), max_leaves=5)
 
 
 def _settings(children):
-    return st.builds(ast.Settings, st.lists(st.one_of(
-        st.builds(ast.SettingValue, names, st.one_of(exprs, strings.map(ast.String))),
-        st.builds(ast.SettingBlock, lvalues, children)), max_size=4).map(tuple))
+    return st.builds(nodes.Settings, st.lists(st.one_of(
+        st.builds(nodes.SettingValue, names, st.one_of(exprs, strings.map(nodes.String))),
+        st.builds(nodes.SettingBlock, lvalues, children)), max_size=4).map(tuple))
 
 
-settings_blocks = st.recursive(st.builds(ast.Settings, st.lists(
-    st.builds(ast.SettingValue, names, st.one_of(exprs, strings.map(ast.String))), max_size=3).map(tuple)),
+settings_blocks = st.recursive(st.builds(nodes.Settings, st.lists(
+    st.builds(nodes.SettingValue, names, st.one_of(exprs, strings.map(nodes.String))), max_size=3).map(tuple)),
     _settings, max_leaves=6)
-args = st.lists(st.builds(ast.Arg, st.one_of(st.none(), names), exprs), max_size=3).map(tuple)
+args = st.lists(st.builds(nodes.Arg, st.one_of(st.none(), names), exprs), max_size=3).map(tuple)
 simple_net = st.one_of(
-    st.builds(ast.Param, names, exprs),
-    st.builds(ast.SubsystemInst, lvalues, names, args),
-    st.builds(ast.SubsystemInline, lvalues, st.lists(body_stmts, max_size=3).map(tuple)),
-    st.builds(ast.CouplingInst, lvalues, lvalues, names, args),
-    st.builds(ast.CouplingInline, lvalues, lvalues, st.lists(ders, max_size=2).map(tuple)),
-    st.builds(ast.Lyapunov, names, st.lists(lvalues, max_size=2).map(tuple), settings_blocks),
-    st.builds(ast.Verify, settings_blocks),
+    st.builds(nodes.Param, names, exprs),
+    st.builds(nodes.SubsystemInst, lvalues, names, args),
+    st.builds(nodes.SubsystemInline, lvalues, st.lists(body_stmts, max_size=3).map(tuple)),
+    st.builds(nodes.CouplingInst, lvalues, lvalues, names, args),
+    st.builds(nodes.CouplingInline, lvalues, lvalues, st.lists(ders, max_size=2).map(tuple)),
+    st.builds(nodes.Lyapunov, names, st.lists(lvalues, max_size=2).map(tuple), settings_blocks),
+    st.builds(nodes.Verify, settings_blocks),
 )
-net_stmts = st.recursive(simple_net, lambda ch: st.builds(ast.For, loop_vars, loop_sources,
+net_stmts = st.recursive(simple_net, lambda ch: st.builds(nodes.For, loop_vars, loop_sources,
                                                           st.lists(ch, max_size=2).map(tuple)), max_leaves=4)
-param_decls = st.one_of(st.builds(ast.ParamDecl, names, st.one_of(st.none(), exprs), st.just(False)),
-                        st.builds(ast.ParamDecl, names, st.none(), st.just(True)))
+param_decls = st.one_of(st.builds(nodes.ParamDecl, names, st.one_of(st.none(), exprs), st.just(False)),
+                        st.builds(nodes.ParamDecl, names, st.none(), st.just(True)))
 items = st.one_of(
-    st.builds(ast.Import, module=names),
-    st.builds(ast.Import, path=strings),
-    st.builds(ast.Template, names, st.lists(param_decls, max_size=3).map(tuple),
+    st.builds(nodes.Import, module=names),
+    st.builds(nodes.Import, path=strings),
+    st.builds(nodes.Template, names, st.lists(param_decls, max_size=3).map(tuple),
               st.lists(body_stmts, max_size=4).map(tuple), st.booleans()),
-    st.builds(ast.Network, names, st.lists(net_stmts, max_size=5).map(tuple)),
+    st.builds(nodes.Network, names, st.lists(net_stmts, max_size=5).map(tuple)),
 )
-modules = st.builds(ast.Module, st.lists(items, max_size=3).map(tuple))
+modules = st.builds(nodes.Module, st.lists(items, max_size=3).map(tuple))
 
 
+@pytest.mark.slow
 @settings(max_examples=int(150 * SCALE) or 1, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(modules)
 def test_generated_trees_round_trip(m):
@@ -162,6 +163,7 @@ def test_generated_trees_round_trip(m):
 @settings(max_examples=int(60 * SCALE) or 1, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(modules, st.lists(st.tuples(st.integers(0, 200), st.sampled_from(["#", "# note", "#x = 1 # y", '# "q"'])),
                          max_size=4))
+@pytest.mark.slow
 def test_generated_comments_are_kept_and_fmt_is_idempotent(m, comments):
     lines = format_module(m).splitlines()
     for pos, text in comments:  # a comment at the end of some lines, or on a line of its own

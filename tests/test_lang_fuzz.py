@@ -19,6 +19,8 @@ import pytest
 
 from cvnl_lang import cli
 
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parent.parent
 SCALE = float(os.environ.get("CVNL_FUZZ_SCALE", "1.0"))
 TOTAL = max(1, int(10_000 * SCALE))

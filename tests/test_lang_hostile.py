@@ -146,6 +146,7 @@ def _flat_sum(n: int) -> str:
     return _one_state("-x" + " + 0*x" * n)
 
 
+@pytest.mark.slow
 def test_a_200000_term_sum_is_refused_quickly_with_a_true_message(tmp_path):
     model = _model(tmp_path, _flat_sum(200_000))
     start = time.perf_counter()
@@ -158,6 +159,7 @@ def test_a_200000_term_sum_is_refused_quickly_with_a_true_message(tmp_path):
     assert len(proc.stderr) < 2000  # the 1.2 MB source line is shown cut around the error
 
 
+@pytest.mark.slow
 def test_flat_chains_are_not_nesting(tmp_path):
     # 5,000 terms (far more than the 200 levels of nesting allowed, and than Python's recursion
     # limit) and a long product, mixed operators
@@ -199,16 +201,17 @@ def test_the_parser_counts_a_chain_as_deep_as_its_lowering(ops):
     from cvnl_lang.diagnostics import DiagnosticBag
     from cvnl_lang.semantics.checks import measure
     from cvnl_lang.semantics.expressions import Scope, evaluate
-    from cvnl_lang.syntax import ast
+    from cvnl_lang.syntax import nodes
     from cvnl_lang.syntax.parser import parse_text
 
     for n in (2, 31, 32, 33, 64, 65, 97, 1000):
         text = "x" + "".join(f" {ops[k % 2]} x" for k in range(n - 1))
         net = parse_text(f"network n {{ subsystem A {{ state x in [-1, 1]; der x = {text} }} }}").items[0]
         v = evaluate(net.body[0].body[1].expr, Scope(DiagnosticBag(), states={"x": "A"}))
-        assert measure(v.expr)[1] - 1 <= ast.lowered_chain_depth(n)  # measure counts the leaves too
+        assert measure(v.expr)[1] - 1 <= nodes.lowered_chain_depth(n)  # measure counts the leaves too
 
 
+@pytest.mark.slow
 def test_deep_nesting_is_refused_and_parentheses_are_free(tmp_path):
     parens = _model(tmp_path, _one_state("-x + " + "(" * 10_000 + "x" + ")" * 10_000 + " - x"), "parens.net")
     rc, _, err = _run(["check", str(parens)])

@@ -14,6 +14,8 @@ import sympy as sp
 from cvnl_lang.cli import main
 from cvnl_lang.verify.check import check_run
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
 TWO_SCALAR = """network twoscalar {{
   subsystem A {{
     state z in [-2, 2]
@@ -43,6 +45,7 @@ def _local(cert):
     return next(s for s in cert["steps"] if s["name"] == "local")
 
 
+@pytest.mark.slow
 def test_weighted_gains_certify_close_to_the_stability_limit(tmp_path):
     rc, cert, out = _run(tmp_path, TWO_SCALAR.format(k="0.95", gains=""))
     assert rc == 0 and cert["result"] == "certified"
@@ -59,6 +62,7 @@ def test_the_paper_form_stops_at_two_thirds(tmp_path):
     assert check_run(str(out), jobs=1).ok
 
 
+@pytest.mark.slow
 def test_the_weighted_form_is_sound_on_its_own(tmp_path):
     """k = 0.99: still stable, and every weighted gain is a certified sup (the checker re-derives them)."""
     rc, cert, out = _run(tmp_path, TWO_SCALAR.format(k="0.99", gains="local_gains = weighted; "), "w99")
@@ -75,7 +79,7 @@ def test_network_choice_of_P_solves_the_shifted_lyapunov_equation():
     from cvnl_lang.compiler.passes.network_p import choose_fraction
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.semantics import load_model
-    ir = load_model("examples/pendulum/pendulum4.net")
+    ir = load_model(str(EXAMPLES / "pendulum/pendulum4.net"))
     der = derive(ir)
     for n, d in der.subsystems.items():
         assert "chosen for the network" in d.choice
@@ -90,7 +94,7 @@ def test_network_choice_of_P_solves_the_shifted_lyapunov_equation():
 
 @pytest.mark.slow
 def test_pendulum_ring_is_certified_only_with_the_new_step1(tmp_path):
-    text = Path("examples/pendulum/pendulum4.net").read_text()
+    text = (EXAMPLES / "pendulum/pendulum4.net").read_text()
     quadratic_only = text.replace(", reach(neural)]", "]")
     rc, cert, out = _run(tmp_path, quadratic_only, "p4")
     assert rc == 0 and cert["result"] == "certified"
@@ -109,7 +113,7 @@ def test_pendulum_ring_is_certified_only_with_the_new_step1(tmp_path):
 
 @pytest.mark.slow
 def test_paper_form_reproduces_the_papers_step1_on_vdp10(tmp_path):
-    text = Path("examples/vdp10/vdp10_d3.net").read_text()
+    text = (EXAMPLES / "vdp10/vdp10_d3.net").read_text()
     model = text.replace("import oscillators", f"import oscillators").replace(
         "steps = [local, reach(quadratic), reach(neural)]", "local_gains = paper; steps = [local]")
     assert "local_gains = paper" in model

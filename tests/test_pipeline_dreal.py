@@ -57,4 +57,4 @@ def test_sup_by_bisection_proves_only_on_unsat():
     v._decide = decide
     res = v.sup(OB, 1e-3)
     assert 1 <= res.upper <= 1 + 2e-3
-    assert res.lower == float("-inf")   # dReal certifies no lower bound
+    assert res.lower is None   # dReal certifies no lower bound

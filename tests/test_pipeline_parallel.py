@@ -4,8 +4,11 @@ certificate, obligations in the same order."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from cvnl_lang.cli import main
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def _core(out):
@@ -17,10 +20,10 @@ def _core(out):
 
 def test_two_jobs_give_the_one_job_certificate(tmp_path, monkeypatch):
     one, two = tmp_path / "one", tmp_path / "two"
-    assert main(["verify", "examples/toy/toy2.net", "-o", str(one), "--no-plots", "--jobs", "1"]) == 0
+    assert main(["verify", str(EXAMPLES / "toy/toy2.net"), "-o", str(one), "--no-plots", "--jobs", "1"]) == 0
     log = tmp_path / "costs.tsv"
     monkeypatch.setenv("CVNL_OBLIGATION_LOG", str(log))  # the workers' per-obligation cost log
-    assert main(["verify", "examples/toy/toy2.net", "-o", str(two), "--no-plots", "--jobs", "2"]) == 0
+    assert main(["verify", str(EXAMPLES / "toy/toy2.net"), "-o", str(two), "--no-plots", "--jobs", "2"]) == 0
     a, b = _core(one), _core(two)
     assert a[0] == b[0] == "certified"
     assert a == b
@@ -39,7 +42,7 @@ def test_threads_keep_each_subsystems_recorded_answers(tmp_path):
     from cvnl_lang.verify.run.candidates import build_candidates
     from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
     from fractions import Fraction
-    ir = load_model("examples/toy/toy2.net")
+    ir = load_model(str(EXAMPLES / "toy/toy2.net"))
     der = derive(ir)
     verifier = BuiltinVerifier(60.0, jobs=2)
     try:

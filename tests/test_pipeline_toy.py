@@ -1,15 +1,18 @@
 """End to end on the two-subsystem toy: verify, certificate contents, simulation, SMT files."""
 import json
+from pathlib import Path
 
 import pytest
 
 from cvnl_lang.cli import main
 
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
 
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("toy_run")
-    rc = main(["verify", "examples/toy/toy2.net", "-o", str(out), "--search", "uniform", "--no-plots"])
+    rc = main(["verify", str(EXAMPLES / "toy/toy2.net"), "-o", str(out), "--search", "uniform", "--no-plots"])
     return rc, out
 
 
@@ -32,6 +35,7 @@ def test_toy_is_certified_with_a_self_contained_certificate(toy_run):
     assert json.loads((out / "bounds.json").read_text())["local"]
 
 
+@pytest.mark.slow
 def test_toy_trajectories_from_the_certified_set_converge(toy_run):
     from cvnl_lang.verify.simulate import simulate_certificate
     _rc, out = toy_run
@@ -41,10 +45,11 @@ def test_toy_trajectories_from_the_certified_set_converge(toy_run):
     assert r["inside_converged"] == r["inside"]
 
 
-def test_toy_smt_files_exist_for_every_stage(toy_run):
+def test_toy_smt_files_are_the_decided_statements(toy_run):
     _rc, out = toy_run
-    index_dirs = {p.name for p in (out / "smt").iterdir() if p.is_dir()}
-    assert "local" in index_dirs and any(d.startswith("quadratic_") for d in index_dirs)
+    manifest = json.loads((out / "smt" / "manifest.json").read_text())
+    cert = json.loads((out / "certificate.json").read_text())
+    assert [(r["id"], r["key"]) for r in manifest["obligations"]] == [(o["id"], o["key"]) for o in cert["obligations"]]
     files = list((out / "smt").rglob("*.smt2"))
     assert any(f.name.startswith(("local_gain.", "local_w_gain.")) for f in files)
     assert any(f.name.startswith("gain.") for f in files)
@@ -61,7 +66,7 @@ def test_rerun_uses_the_answer_cache(toy_run, tmp_path):
     from cvnl_lang.verify.run.strategy import run_strategy
     from cvnl_lang.verify.run.candidates import build_candidates
     from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
-    ir = load_model("examples/toy/toy2.net")
+    ir = load_model(str(EXAMPLES / "toy/toy2.net"))
     der = derive(ir)
     outcome = run_strategy(ir, der, build_candidates(ir, der), BuiltinVerifier(30), search="uniform",
                            cache_dir=again / "cache")
@@ -69,6 +74,7 @@ def test_rerun_uses_the_answer_cache(toy_run, tmp_path):
     assert outcome.ledger.cached > 0
 
 
+@pytest.mark.slow
 def test_recheck_passes_on_the_certificate_and_fails_when_tampered(toy_run, tmp_path):
     import shutil
     from fractions import Fraction

@@ -2,7 +2,11 @@
 renamed copies, the certificate re-checks, and the levels equal those decided separately."""
 import json
 
+import pytest
+
 from cvnl_lang.cli import main
+
+pytestmark = pytest.mark.slow
 
 TWINS = """
 network twins3 {

@@ -1,13 +1,16 @@
 """Unit checks of the pipeline's pure parts: Λ and p in exact arithmetic, numeric MLP gradients,
 rational square roots, separable sums."""
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.verify.steps.chain import split_by_groups, sqrt_upper
+from cvnl_lang.compiler.rational import sqrt_upper
+from cvnl_lang.grid import mlp_value_grad
 from cvnl_lang.verify.steps.mmatrix import SubsystemBounds, build_lambda, check_decrease, find_p, is_certified
-from cvnl_lang.verify.verifiers.numeric import mlp_value_grad
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 def test_find_p_returns_an_exactly_checked_decreasing_vector():
@@ -37,11 +40,25 @@ def test_sqrt_upper_is_an_upper_bound():
         assert r * r >= x and float(r) - float(x) ** 0.5 < 1e-9 * max(1.0, float(x) ** 0.5)
 
 
-def test_split_by_groups():
+def test_split_separable():
+    from fractions import Fraction
+
+    from cvnl_lang.compiler.obligation import Constraint, Obligation
+    from cvnl_lang.compiler.passes.relax import split_separable
     a, b, c, d = sp.symbols("a b c d", real=True)
-    parts = split_by_groups(sp.expand(3 * a ** 2 + a * b + 2 * c * d + 1), [[a, b], [c, d]])
-    assert parts == [3 * a ** 2 + a * b + 1, 2 * c * d]
-    assert split_by_groups(a * c, [[a, b], [c, d]]) is None
+    box = {s: (Fraction(-1), Fraction(1)) for s in (a, b, c, d)}
+    region = (Constraint(a ** 2 + b ** 2, None, Fraction(1)), Constraint(c ** 2 + d ** 2, None, Fraction(1)))
+    ob = Obligation("g", "local_gain", (a, b, c, d), box, region, sp.expand(3 * a ** 2 + a * b + 2 * c * d + 1), None)
+    groups = [("target", (a, b)), ("source", (c, d))]
+    parts = split_separable(ob, groups)
+    assert [p.id for p in parts] == ["g.target", "g.source"]
+    assert [p.goal for p in parts] == [3 * a ** 2 + a * b + 1, 2 * c * d]
+    assert [p.variables for p in parts] == [(a, b), (c, d)]
+    assert [len(p.region) for p in parts] == [1, 1]
+    assert split_separable(ob.__class__(**{**ob.__dict__, "goal": a * c}), groups) is None
+    # a constraint that reads both groups is not a product set: no split
+    joint = ob.__class__(**{**ob.__dict__, "region": (Constraint(a + c, None, Fraction(1)),)})
+    assert split_separable(joint, groups) is None
 
 
 def test_mlp_gradient_matches_finite_differences():
@@ -60,8 +77,9 @@ def test_mlp_gradient_matches_finite_differences():
 
 def test_area_of_a_neural_sublevel_set_uses_values_only():
     """Area grids evaluate V alone (no gradient); a 'V = |x|^2'-like net gives the disc's area."""
+    import os
     import sys
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from ir_fixtures import toy2
     from cvnl_lang.compiler.passes.candidates import neural_candidate
     from cvnl_lang.compiler.passes.derive import derive
@@ -83,7 +101,7 @@ def test_estimator_grid_cache_stays_within_its_byte_budget(monkeypatch):
     from cvnl_lang.verify.answers.ledger import Ledger
     from cvnl_lang.verify.verifiers.numeric import NumericVerifier
     from cvnl_lang.verify.run.candidates import build_candidates
-    ir = load_model("examples/toy/toy2.net")
+    ir = load_model(str(EXAMPLES / "toy/toy2.net"))
     der = derive(ir)
     ctx = Context(ir, der, build_candidates(ir, der), Ledger(NumericVerifier(1000)), eps=Fraction(1, 10 ** 4),
                   margin=Fraction(1, 10 ** 4))
@@ -103,8 +121,9 @@ def test_estimator_grid_cache_stays_within_its_byte_budget(monkeypatch):
 def test_area_grids_are_cached_by_content_within_a_byte_budget(monkeypatch):
     """Equal candidates share a grid, different weights never do (a cache keyed by object identity
     gave a freed candidate's grid to the next one with the same id), and the cache is bounded."""
+    import os
     import sys
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from ir_fixtures import toy2
     from cvnl_lang.compiler.passes.candidates import neural_candidate
     from cvnl_lang.compiler.passes.derive import derive
@@ -132,14 +151,15 @@ def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
     """Area grids run networks in float32 and re-evaluate, in float64, the points within the band
     of a level; the counts must equal counting a float64 evaluation, at levels placed exactly on
     grid values (the hardest case for a float32 comparison) and between them."""
+    import os
     import sys
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from ir_fixtures import toy2
     from cvnl_lang.compiler.obligation import Obligation
     from cvnl_lang.compiler.passes.candidates import neural_candidate
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.report import area
-    from cvnl_lang.verify.verifiers.numeric import _Compiled
+    from cvnl_lang.grid import CompiledObligation
     ir = toy2()
     der = derive(ir)
     sub = ir.subsystem("A")
@@ -147,12 +167,12 @@ def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
     layers = [(rng.normal(size=(16, 2)) * 2, rng.normal(size=16)), (rng.normal(size=(16, 16)), rng.normal(size=16)),
               (rng.normal(size=(1, 16)), rng.normal(size=1))]
     cand = neural_candidate(der, "A", layers)
-    grid = area._grid_values(cand, sub, (301, 301))
+    grid = area.grid_values(cand, sub, (301, 301))
     assert grid.V.dtype == np.float32 and grid.band > 0
     mesh = np.meshgrid(*grid.axes, indexing="ij")
     X = np.stack([m.ravel() for m in mesh], axis=1)
-    V64 = _Compiled(Obligation("a", "box", tuple(cand.symbols), {}, (), cand.V, None,
-                               functions=cand.functions)).evaluate(X)[0]
+    V64 = CompiledObligation(Obligation("a", "box", tuple(cand.symbols), {}, (), cand.V, None,
+                                        functions=cand.functions)).evaluate(X)[0]
     # levels a hair off grid values: float64 itself is not reproducible to the last bit across
     # batch sizes (matmul blocking), so a level exactly on a value could go either way
     on_values = V64[rng.integers(0, V64.size, 20)]
@@ -167,10 +187,11 @@ def test_area_counts_of_float32_grids_equal_a_float64_evaluation():
 
 def test_area_prefetch_and_foreground_compute_each_grid_once(monkeypatch):
     """The background prefetch and a foreground request for the same grid share one computation."""
+    import os
     import sys
     import threading
     import time
-    sys.path.insert(0, "tests")
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     from ir_fixtures import toy2
     from cvnl_lang.compiler.passes.candidates import neural_candidate
     from cvnl_lang.compiler.passes.derive import derive
@@ -190,7 +211,7 @@ def test_area_prefetch_and_foreground_compute_each_grid_once(monkeypatch):
     monkeypatch.setattr(area, "_compute_grid", slow)
     t = area.prefetch([(cand, sub)], shape=(201, 201))
     time.sleep(0.05)
-    grid = area._grid_values(cand, sub, (201, 201))   # waits for the prefetch thread's result
+    grid = area.grid_values(cand, sub, (201, 201))   # waits for the prefetch thread's result
     t.join()
     assert calls == ["area-prefetch"]
-    assert area._grid_values(cand, sub, (201, 201)) is grid
+    assert area.grid_values(cand, sub, (201, 201)) is grid

@@ -1,5 +1,6 @@
-"""Each weakness of the authors' implementation listed in shared/reference/table1.md, avoided."""
+"""Each weakness of the authors' implementation listed in the reference table (table1.md), avoided."""
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,14 +13,16 @@ from cvnl_lang.semantics import load_model
 from cvnl_lang.verify.steps import chain as chain_mod
 from cvnl_lang.verify.run import engine
 from cvnl_lang.verify.answers.ledger import Ledger
-from cvnl_lang.verify.steps.queries import relax_sources
+from cvnl_lang.compiler.passes.relax import sup_over_box as relax_sources
 from cvnl_lang.verify.run.candidates import build_candidates
 from cvnl_lang.verify.verifiers.builtin import BuiltinVerifier
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 @pytest.fixture(scope="module")
 def toy():
-    ir = load_model("examples/toy/toy2.net")
+    ir = load_model(str(EXAMPLES / "toy/toy2.net"))
     der = derive(ir)
     cands = build_candidates(ir, der)
     ctx = engine.Context(ir, der, cands, Ledger(BuiltinVerifier(30)), eps=Fraction(1, 10 ** 4),
@@ -81,7 +84,9 @@ def test_an_estimate_never_stands_in_for_a_certified_answer(toy, monkeypatch):
     monkeypatch.setattr(estimate.ChainEstimator, "chain", lambda self, start, target, **kw: (True, [start]))
     monkeypatch.setattr(estimate.ChainEstimator, "step", lambda self, v, target, bbox=None: {n: 0.0 for n in v})
 
-    class Refusing:
+    from cvnl_lang.verify.contract import ProofResult, SerialVerifier, Status, SupResult
+
+    class Refusing(SerialVerifier):
         name = "refusing"
 
         def __init__(self, inner):
@@ -89,15 +94,13 @@ def test_an_estimate_never_stands_in_for_a_certified_answer(toy, monkeypatch):
 
         def sup(self, ob, tol):
             if ob.kind == "reach_direct":
-                from cvnl_lang.verify.builtin import SupResult
-                return SupResult(lower=float("-inf"), upper=float("inf"), reason="refused for the test")
+                return SupResult(upper=float("inf"))   # refused for the test: no bound
             return self.inner.sup(ob, tol)
 
-        def prove(self, ob, **limits):
+        def prove(self, ob, max_boxes=None):
             if ob.kind == "reach_direct":
-                from cvnl_lang.verify.builtin import ProofResult
-                return ProofResult(status="UNKNOWN", reason="refused for the test")
-            return self.inner.prove(ob, **limits)
+                return ProofResult(Status.UNKNOWN, reason="refused for the test")
+            return self.inner.prove(ob, max_boxes)
 
     strict = engine.Context(ctx.ir, ctx.der, ctx.candidates, Ledger(Refusing(ctx.ledger.verifier)), ctx.eps,
                             ctx.margin)

@@ -138,6 +138,7 @@ def test_batch_closes_the_leaves_of_a_genuine_certificate(band_case):
     assert ok and details["leaves_scalar"] <= 0.01 * details["leaves"]
 
 
+@pytest.mark.slow
 def test_batch_does_not_close_a_false_claim(band_case):
     """Below the certified bound some leaf must fail; the batch test never closes a leaf whose
     goal exceeds the bound at a sampled point."""

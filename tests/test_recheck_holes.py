@@ -239,6 +239,7 @@ def test_obligation_key_tells_apart_what_packed_alike():
     assert obligation_key(_keyed(a)) == obligation_key(_keyed([(W.copy(), v.copy()) for W, v in a]))
 
 
+@pytest.mark.slow
 def test_obligation_key_is_the_same_in_another_process(neural_case):
     ob, _ = neural_case
     code = ("import json, sys; from cvnl_lang.verify.arb import deserialize_obligation; "

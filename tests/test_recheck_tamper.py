@@ -17,13 +17,16 @@ import pytest
 from cvnl_lang.cli import main
 from cvnl_lang.verify.bnb_format import decode_array, encode_array
 from cvnl_lang.verify.check import check_certificate, check_run
+from marks import fast_first
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 DATA = Path(__file__).parent / "data" / "toyn"
 
 
 def _toy_run(tmp_path_factory, local_gains: str) -> Path:
     out = tmp_path_factory.mktemp(f"quad_run_{local_gains}")
-    text = Path("examples/toy/toy2.net").read_text()
+    text = (EXAMPLES / "toy/toy2.net").read_text()
     model = out / "toy2.net"
     model.write_text(text.replace("verify { steps", f"verify {{ local_gains = {local_gains}; steps"))
     assert main(["verify", str(model), "-o", str(out / "run"), "--no-plots", "--jobs", "1"]) == 0
@@ -217,7 +220,7 @@ def test_the_untampered_quadratic_certificate_is_re_derived(quad_run):
     assert any("Step 1" in c for c in report.conclusions)
 
 
-@pytest.mark.parametrize("tamper", ARGUMENT_TAMPERS, ids=lambda f: f.__name__[2:])
+@pytest.mark.parametrize("tamper", fast_first(ARGUMENT_TAMPERS, 4, ids=lambda f: f.__name__[2:]))
 def test_a_tampered_claim_is_rejected(quad_run, tamper):
     cert = json.loads((quad_run / "certificate.json").read_text())
     assert check_certificate(copy.deepcopy(cert), str(quad_run), leaves=False).ok   # the original passes
@@ -265,12 +268,14 @@ WEIGHTED_TAMPERS = [t_decay_raised, t_p_w_not_the_root_of_p, t_own_gain_lowered,
                     t_form_relabelled, t_region_level_tripled, t_lambda_entry_changed, t_r_pair_lowered]
 
 
+@pytest.mark.slow
 def test_the_untampered_weighted_certificate_is_re_derived(weighted_run):
     report = check_run(str(weighted_run), jobs=1)
     assert report.ok, report.failure
     assert any("weighted" in c for c in report.conclusions)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tamper", WEIGHTED_TAMPERS, ids=lambda f: f.__name__[2:])
 def test_a_tampered_weighted_claim_is_rejected(weighted_run, tamper):
     cert = json.loads((weighted_run / "certificate.json").read_text())
@@ -371,6 +376,7 @@ NEURAL_TAMPERS = [t_network_weight_changed, t_region_network_differs, t_neural_t
                   t_neural_srcbox_answer_dropped, t_neural_boxcap_answer_dropped, t_region_level_tripled]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tamper", NEURAL_TAMPERS, ids=lambda f: f.__name__[2:])
 def test_a_tampered_neural_claim_is_rejected(neural_run, tamper):
     cert = json.loads((neural_run / "certificate.json").read_text())
@@ -379,6 +385,7 @@ def test_a_tampered_neural_claim_is_rejected(neural_run, tamper):
     assert not check_certificate(cert, str(neural_run), leaves=False).ok
 
 
+@pytest.mark.slow
 def test_the_untampered_neural_certificate_is_re_derived(neural_run):
     report = check_run(str(neural_run), jobs=2)
     assert report.ok, report.failure

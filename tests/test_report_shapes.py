@@ -79,6 +79,7 @@ def _level(region_entry) -> float:
     return float(Fraction(region_entry["level"]))
 
 
+@pytest.mark.slow
 def test_the_header_names_every_subsystem_in_model_order(shapes_run):
     rep, _cert, out = shapes_run
     assert rep["subsystems"] == ["left", "right", "hub"]
@@ -87,6 +88,7 @@ def test_the_header_names_every_subsystem_in_model_order(shapes_run):
     assert "sum of measures" in header  # a length, an area and a volume are not one measure
 
 
+@pytest.mark.slow
 def test_the_header_names_subsystems_even_without_a_certified_region(shapes_run):
     rep = dict(shapes_run[0], final={}, final_area={}, final_measures={}, final_total_area=0.0)
     text = render_markdown(rep)
@@ -94,6 +96,7 @@ def test_the_header_names_subsystems_even_without_a_certified_region(shapes_run)
     assert "| hub | 3 | – | – |" in text
 
 
+@pytest.mark.slow
 def test_measures_are_labelled_by_dimension(shapes_run):
     rep, _cert, out = shapes_run
     kinds = {n: m["measure"] for n, m in rep["final_measures"].items()}
@@ -103,6 +106,7 @@ def test_measures_are_labelled_by_dimension(shapes_run):
     assert "| volume | grid estimate" in text
 
 
+@pytest.mark.slow
 def test_the_interval_length_is_exact(shapes_run):
     rep, cert, _out = shapes_run
     left = cert["region"]["left"]
@@ -112,6 +116,7 @@ def test_the_interval_length_is_exact(shapes_run):
     assert rep["final_measures"]["left"]["estimate"] is False
 
 
+@pytest.mark.slow
 def test_the_volume_estimate_is_close_to_the_exact_ellipsoid(shapes_run):
     rep, cert, _out = shapes_run
     hub = cert["region"]["hub"]
@@ -123,6 +128,7 @@ def test_the_volume_estimate_is_close_to_the_exact_ellipsoid(shapes_run):
     assert rep["final_measures"]["hub"]["estimate"] is True
 
 
+@pytest.mark.slow
 def test_every_subsystem_is_plotted(shapes_run):
     _rep, _cert, out = shapes_run
     for name in ("left", "right", "hub", "convergence"):
@@ -216,7 +222,7 @@ def test_float32_cells_and_samples_count_as_a_float64_evaluation(layout):
     nf = NeuralFunction("V_net", tuple(xs), layers, "tanh")
     cand = Candidate("net", "neural", nf.applied(), nf.gradient(), {nf.name: nf}, {}, tuple(xs))
     sub = SimpleNamespace(name="net", states=tuple(StateIR(f"s{k}", "-1", "2") for k in range(dim)))
-    grid = area._grid_values(cand, sub, layout)
+    grid = area.grid_values(cand, sub, layout)
     assert grid.V.dtype == np.float32 and grid.band > 0
     V64 = area.values_at(cand, grid.points(np.arange(grid.V.size)))
     for level in np.quantile(V64, [0.05, 0.5, 0.9]) * (1 + 1e-9):

@@ -76,7 +76,8 @@ def battery_dir(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("runner_name", [r.name for r in all_runners()])
+@pytest.mark.parametrize("runner_name", [pytest.param(r.name, marks=pytest.mark.slow if r.name == "cvc5" else ())
+                                         for r in all_runners()])
 def test_known_answer_battery(runner_name, battery_dir):
     runner = get_runner(runner_name)
     if not runner.available():

@@ -12,6 +12,8 @@ from cvnl_lang.cli import main  # noqa: E402
 from cvnl_lang.generate import vdp_network  # noqa: E402
 from cvnl_lang.verify.executors import DaskExecutor, check_round_trip, local_cluster  # noqa: E402
 
+pytestmark = pytest.mark.slow
+
 
 class SpyExecutor:
     """Runs sup_many locally and keeps every batch it was given."""
@@ -49,7 +51,7 @@ def local_run(model, tmp_path_factory):
     from cvnl_lang.verify.run.job import verify_model
     out = tmp_path_factory.mktemp("local")
     spy = SpyExecutor()
-    rc = verify_model(model, out, plots=False, executor=spy)
+    rc = verify_model(model, out, plots=False, executor=spy).exit_code
     return rc, out, spy
 
 

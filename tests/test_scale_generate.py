@@ -46,6 +46,7 @@ def test_power_networks_check(tmp_path, n):
     assert all(Fraction(1, 20) <= w <= Fraction(1, 5) for _, _, w in lines)
 
 
+@pytest.mark.slow
 def test_thousand_subsystems_check(tmp_path):
     system = _check(tmp_path, vdp_network(1000, seed=0, density=4))
     assert len(system.subsystems) == 1000 and len(system.couplings) > 2000

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from cvnl_lang.cli import main
 from cvnl_lang.generate import vdp_network
+
+pytestmark = pytest.mark.slow
 
 
 def _mentions(query_id: str, names: set[str]) -> bool:

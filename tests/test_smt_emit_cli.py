@@ -31,13 +31,13 @@ def test_emit_smt_writes_every_kind(tmp_path, capsys):
                           "gains": {"A.B": "0.05", "B.A": "0.02"}}]}
     (run / "bounds.json").write_text(json.dumps(record))
     assert main(["emit-smt", str(run), "--no-source"]) == 0
-    kinds = {p.name.split(".")[0] for p in (run / "smt").rglob("*.smt2")}
+    kinds = {p.name.split(".")[0] for p in (run / "smt" / "paper").rglob("*.smt2")}
     assert kinds == {"local", "local_gain", "box", "gain", "reach", "reach_direct", "neural_incl", "nonempty",
                      "quad_roa", "neural_roa"}
     for stage in ("isolated", "local", "quadratic_1", "neural_incl", "neural_1"):
         for d in ("dreal", "z3", "cvc5"):
-            assert any((run / "smt" / stage / d).glob("*.smt2")), (stage, d)
-    assert "V_A.grad0" in (run / "smt" / "neural_1" / "dreal" / "reach.A.smt2").read_text()
+            assert any((run / "smt" / "paper" / stage / d).glob("*.smt2")), (stage, d)
+    assert "V_A.grad0" in (run / "smt" / "paper" / "neural_1" / "dreal" / "reach.A.smt2").read_text()
     capsys.readouterr()
     assert main(["emit-smt", str(tmp_path / "nothing")]) == 3
     assert "E403" in capsys.readouterr().err

@@ -16,7 +16,7 @@ from cvnl_lang.diagnostics import ModelError
 from cvnl_lang.verify.runners import PROVED, REFUTED, get_runner
 from ir_fixtures import vdp10
 
-# isolated quadratic levels (c1, c2) per subsystem, from /work/shared/reference/table1.md
+# isolated quadratic levels (c1, c2) per subsystem, as in the paper's reference table (table1.md)
 PAPER_LEVELS = [(0.2243, 1.9588), (0.0994, 1.3662), (0.1272, 1.4986), (0.1519, 1.6161), (0.3882, 2.7266),
                 (0.3882, 2.7266), (0.5399, 3.4313), (0.1086, 1.4100), (0.1519, 1.6161), (0.1306, 1.5143)]
 LEVELS = {f"S{i + 1}": {"quadratic": {"local": c1, "roa": [c1, c2]}} for i, (c1, c2) in enumerate(PAPER_LEVELS)}
@@ -75,6 +75,7 @@ def test_every_cvc5_file_parses_in_cvc5(emitted):
         assert n > 5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_z3_proves_at_0_99_c2_and_refutes_at_1_05_c2(vdp, tmp_path, k):
     runner = get_runner("z3")
@@ -89,7 +90,7 @@ def test_z3_proves_at_0_99_c2_and_refutes_at_1_05_c2(vdp, tmp_path, k):
         ob = O.roa(ir, der, q, c1, O.exact(c2) * scale, ir.strategy.margin)
         f = tmp_path / f"{scale.numerator}.smt2"
         f.write_text(obligation_to_smt(ob, "z3"))
-        results[scale] = runner.run(f, timeout=120)  # ~1-4 s of CPU; generous for shared machines
+        results[scale] = runner.run(f, timeout=120)  # a few seconds of CPU; generous for shared machines
     assert results[Fraction(99, 100)].kind == PROVED
     bad = results[Fraction(105, 100)]
     assert bad.kind == REFUTED

@@ -12,9 +12,18 @@ import sympy as sp
 
 pytest.importorskip("cvxpy")
 
-from cvnl_lang.sos import SOSResult, sos_lyapunov, sublevel_area  # noqa: E402
+from cvnl_lang.grid import CompiledExpressions, mesh_points  # noqa: E402
+from cvnl_lang.sos import SOSResult, sos_lyapunov  # noqa: E402
 
 HALF = sp.Rational(1, 2)
+
+
+def sublevel_area(result: SOSResult, level: float, box, grid) -> float:
+    """(fraction of the grid's points with V <= level) x box area, on a grid of grid[k] points
+    along axis k."""
+    axes = [np.linspace(float(lo), float(hi), k) for (lo, hi), k in zip(box, grid)]
+    V = CompiledExpressions(result.variables, [result.V]).evaluate(mesh_points(axes))[0]
+    return np.count_nonzero(V <= level) / V.size * float(np.prod([float(hi) - float(lo) for lo, hi in box]))
 
 
 def lie_and_value(result: SOSResult, f: sp.Matrix):
@@ -92,6 +101,7 @@ def test_linear_system_level_is_fixed_by_the_box():
     assert improved.shape_level == pytest.approx(float(exact), rel=1e-2)
 
 
+@pytest.mark.slow
 def test_decoupled_cubic_expands_towards_the_square_roa():
     # ẋ_i = -x_i + x_i³: the ROA is exactly the open square (-1, 1)²
     x1, x2 = sp.symbols("x1 x2", real=True)
@@ -113,8 +123,8 @@ def test_decoupled_cubic_expands_towards_the_square_roa():
     inside = assert_decreasing_on_sublevel(result, f, [(-1.2, 1.2), (-1.2, 1.2)])
     assert np.abs(inside).max() < 1.0, "the certified set must lie inside the true ROA"
     box = [(-1, 1), (-1, 1)]
-    area = sublevel_area(result.numeric(), result.claimed_level, box, grid=(201, 201))
-    disc = sublevel_area(quadratic.numeric(), quadratic.claimed_level, box, grid=(201, 201))
+    area = sublevel_area(result, result.claimed_level, box, grid=(201, 201))
+    disc = sublevel_area(quadratic, quadratic.claimed_level, box, grid=(201, 201))
     assert disc == pytest.approx(np.pi, rel=0.02)
     # {|x|² <= β} ⊂ {V <= level} ⊂ square
     assert np.pi * result.shape_level * 0.98 < area < 4.0

@@ -81,7 +81,7 @@ def _verify(tmp_path, text: str, name: str = "model"):
     return rc, cert, out
 
 
-@pytest.mark.parametrize("k, eigenvalue", [("1.5", 0.5), ("1.05", 0.05)])
+@pytest.mark.parametrize("k, eigenvalue", [("1.5", 0.5), pytest.param("1.05", 0.05, marks=pytest.mark.slow)])
 def test_symmetric_coupling_past_the_decay_is_refuted(tmp_path, k, eigenvalue):
     rc, cert, out = _verify(tmp_path, PAIR.format(k=k, k_back=k, options=""))
     assert rc == 1
@@ -102,6 +102,7 @@ def test_weak_symmetric_coupling_is_certified(tmp_path):
     assert "linearisation" not in cert
 
 
+@pytest.mark.slow
 def test_a_mode_in_one_subsystem_names_that_subsystem(tmp_path):
     rc, cert, _out = _verify(tmp_path, ONE_SUBSYSTEM_MODE)
     assert rc == 1
@@ -219,6 +220,7 @@ def test_network_jacobian_of_the_ring_is_exact():
     assert jac.entries[(1, 2)] == Fraction(3, 5)
 
 
+@pytest.mark.slow
 def test_a_600_state_ring_is_refuted_in_seconds():
     der = _ring_derivation(300, Fraction(6, 10))
     t0 = time.perf_counter()

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from cvnl_lang.compiler.backends.training.emit import emit_training_scripts, plan_jobs
-from cvnl_lang.compiler.backends.training.settings import PRESETS, resolve
+from cvnl_lang.compiler.backends.training.presets import PRESETS, resolve
 from cvnl_lang.compiler.backends.training.torch_printer import TorchPrinter, number_text
 from cvnl_lang.compiler.ir import Bin, Call, Neg, Num, Pow, StateIR, SubsystemIR, Var
 from cvnl_lang.diagnostics import ModelError

@@ -3,10 +3,14 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from cvnl_lang.cli import main
 from cvnl_lang.train.runner import train_all
 from cvnl_lang.train.weights import read_meta, weights_for_subsystems
 from train_helpers import toy2_neural
+
+pytestmark = pytest.mark.slow
 
 
 def test_train_all_then_skip_then_retrain(tmp_path):

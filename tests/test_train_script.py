@@ -7,11 +7,14 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 from cvnl_lang.compiler.backends.training.emit import emit_training_scripts
 from cvnl_lang.train.weights import load_weights
 from train_helpers import TINY, vdp10_tiny
+
+pytestmark = pytest.mark.slow
 
 ENV = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
 

@@ -17,6 +17,7 @@ from cvnl_lang.verify.arb.bundle import write_bundle
 from cvnl_lang.verify.bnb_format import decode_array, encode_array, leaf_boxes, leaf_tests
 from cvnl_lang.verify.builtin import prove, sup
 from test_verifier_helpers import box_of, obligation, random_mlp
+from marks import fast_first
 
 x, y = sp.symbols("S1.x1 S1.x2", real=True)
 
@@ -107,8 +108,8 @@ def _tamper(cert, how):
     return c
 
 
-@pytest.mark.parametrize("how", ["drop_leaf", "widen_leaf", "lower_bound", "relabel_test", "shrink_root",
-                                 "foreign_leaves", "corrupt_data", "wrong_shape"])
+@pytest.mark.parametrize("how", fast_first(["drop_leaf", "widen_leaf", "lower_bound", "relabel_test", "shrink_root",
+                                            "foreign_leaves", "corrupt_data", "wrong_shape"], 2))
 def test_recheck_fails_on_tampered_certificate(neural_case, how):
     ob, cert = neural_case
     bad = _tamper(cert, how)
@@ -118,6 +119,7 @@ def test_recheck_fails_on_tampered_certificate(neural_case, how):
     assert not ok and details["failures"]
 
 
+@pytest.mark.slow
 def test_recheck_fails_on_tampered_weights(neural_case):
     ob, cert = neural_case
     d = serialize_obligation(ob)

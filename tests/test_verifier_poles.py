@@ -84,6 +84,7 @@ def _poles(neighbours):
     return below[odd], above[odd], truth["below"]["tan"][odd], truth["above"]["tan"][odd]
 
 
+@pytest.mark.slow
 def test_tan_next_to_every_pole_encloses_the_truth_interval_path(neighbours):
     below, above, t_below, t_above = _poles(neighbours)
     assert len(below) == 2 * 10**5          # every k in [-10**5, 10**5)
@@ -93,6 +94,7 @@ def test_tan_next_to_every_pole_encloses_the_truth_interval_path(neighbours):
         _assert_encloses(lo.numpy(), hi.numpy(), truth, f"interval tan just {side} a pole")
 
 
+@pytest.mark.slow
 def test_tan_next_to_every_pole_encloses_the_truth_affine_path(neighbours):
     below, above, t_below, t_above = _poles(neighbours)
     for pts, truth, side in ((below, t_below, "below"), (above, t_above, "above")):
@@ -100,6 +102,7 @@ def test_tan_next_to_every_pole_encloses_the_truth_affine_path(neighbours):
         _assert_encloses(lo, hi, truth, f"affine tan just {side} a pole")
 
 
+@pytest.mark.slow
 def test_boxes_holding_a_pole_give_the_whole_line(neighbours):
     below, above, t_below, t_above = _poles(neighbours)
     for a, b in ((below, above), (below, below + 1e-3), (above - 1e-3, above)):
@@ -110,6 +113,7 @@ def test_boxes_holding_a_pole_give_the_whole_line(neighbours):
     _assert_encloses(lo, hi, t_above, "affine tan over a pole (right end)")
 
 
+@pytest.mark.slow
 def test_tan_stays_finite_and_tight_away_from_poles(neighbours):
     below, _above, _tb, _ta = _poles(neighbours)
     p = torch.tensor(below - 1e-3, dtype=F64)
@@ -127,6 +131,7 @@ def test_half_pi_float_bracket_is_rigorous():
         flint.ctx.prec = saved
 
 
+@pytest.mark.slow
 def test_every_sin_cos_extremum_next_to_a_float_is_found(neighbours):
     ms, below, above, truth = neighbours
     lo_t, hi_t = torch.tensor(below, dtype=F64), torch.tensor(above, dtype=F64)

@@ -50,6 +50,7 @@ def test_separable_sup_agrees_with_generic_search(gain):
     assert ok, details["failures"]
 
 
+@pytest.mark.slow
 def test_separable_prove_refute_and_tamper(gain):
     s = sup(gain, 1e-4)
     true_claim = gain.with_bound(F(s.upper) + F(1, 10**6))

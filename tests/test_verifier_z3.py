@@ -13,6 +13,7 @@ from cvnl_lang.compiler.obligation import Constraint
 from cvnl_lang.verify.arb import recheck_certificate
 from cvnl_lang.verify.builtin import VerifierOptions, prove
 from test_verifier_helpers import FUZZ_SCALE, box_of, confirm_counterexample, obligation, random_poly
+from marks import fast_first
 
 N_CASES = max(4, int(8 * FUZZ_SCALE))
 
@@ -50,7 +51,7 @@ def _z3_check(ob):
     return s.check()
 
 
-@pytest.mark.parametrize("n", [2, 3, 4])
+@pytest.mark.parametrize("n", fast_first([2, 3, 4], 2))
 def test_agrees_with_z3(n):
     rng = np.random.default_rng(40 + n)
     syms = sp.symbols(" ".join(f"S1.x{k + 1}" for k in range(n)), real=True)

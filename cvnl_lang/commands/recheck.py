@@ -39,8 +39,8 @@ def run(args) -> int:
         items = bundle_items(data, os.path.dirname(os.path.abspath(args.cert)))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
         _fail(f"cannot read certificate file {args.cert}: {e}")
-    # the leaves of one certificate are split over the cores (5201 leaves of a neural inclusion
-    # query: 34.2 s on one core, 19.4 s on two)
+    # the leaves of one certificate are split over the cores: each leaf is checked on its own, and
+    # the thousands of leaves of a neural query are most of a re-check's time
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     if isinstance(data, dict) and "cvnl_certificate" in data:
         return _check_claim(args, data, max(1, jobs))

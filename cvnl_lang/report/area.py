@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from cvnl_lang.compiler.obligation import Obligation
-from cvnl_lang.verify.verifiers.numeric import _Compiled
+from cvnl_lang.grid import BATCH, CompiledExpressions, compile_candidate, mesh_points
 
 DEFAULT_GRID = (1001, 2201)
 # V on the grid, per candidate and grid: kept for reuse (several steps measure the same candidate),
@@ -48,7 +48,7 @@ def _content_key(cand, sub, shape) -> str:
     return h.hexdigest()
 
 
-# Networks are evaluated on the grid in float32 (half the time of float64); a grid point whose
+# Networks are evaluated on the grid in float32 (cheaper than float64); a grid point whose
 # float32 value lies within BAND of a level is re-evaluated in float64 before it is counted, so
 # the counts are those of a float64 evaluation. BAND is SAFETY x the largest float32/float64
 # difference seen on a sample of the grid (plus a relative floor).
@@ -68,7 +68,7 @@ class _Grid:
         return self.V.nbytes
 
     def points(self, flat: np.ndarray) -> np.ndarray:
-        return _mesh_points(self.axes, flat)
+        return mesh_points(self.axes, flat)
 
     def count_below(self, level: float) -> int:
         """Grid points with V <= level, as a float64 evaluation counts them."""
@@ -82,8 +82,7 @@ class _Grid:
         flat = np.flatnonzero(near)
         if flat.size == 0:
             return far
-        exact = np.concatenate([self.comp.evaluate(self.points(flat[i:i + 200_000]))[0]
-                                for i in range(0, flat.size, 200_000)])
+        exact = self.comp.evaluate_batched(flat.size, lambda k: self.points(flat[k]), batch=200_000)[0]
         return far + int(np.count_nonzero(exact <= level))
 
 
@@ -102,16 +101,12 @@ class _Samples(_Grid):
         return self.X[flat]
 
 
-def _mesh_points(axes, flat: np.ndarray) -> np.ndarray:
-    idx = np.unravel_index(flat, tuple(len(a) for a in axes))
-    return np.stack([a[i] for a, i in zip(axes, idx)], axis=1)
-
-
 _lock = threading.Lock()
 _pending: dict[str, threading.Event] = {}   # grids being computed (by the prefetch thread, say)
 
 
-def _grid_values(cand, sub, shape) -> _Grid:
+def grid_values(cand, sub, shape) -> _Grid:
+    """V of ``cand`` on the layout ``shape`` of ``sub``'s box (see _compute), cached by content."""
     key = _content_key(cand, sub, shape)
     while True:
         with _lock:
@@ -161,7 +156,7 @@ def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread | None:
             pass  # not Linux: an ordinary thread
         for (cand, sub), layout in zip(items, layouts):
             try:
-                _grid_values(cand, sub, layout)
+                grid_values(cand, sub, layout)
             except Exception:  # noqa: BLE001 - the report recomputes (and reports) it in the foreground
                 return
     t = threading.Thread(target=work, name="area-prefetch", daemon=True)
@@ -173,7 +168,6 @@ def prefetch(items, shape=DEFAULT_GRID) -> threading.Thread | None:
 # of cell midpoints, each point weighing one cell's volume exactly; ("samples", count, seed) is
 # count uniform samples of the box from a fixed seed.
 CELLS, SAMPLES = "cells", "samples"
-BATCH = 500_000
 
 
 def _point_count(layout, dimension: int) -> int:
@@ -196,23 +190,24 @@ def _box_volume(sub) -> float:
     return float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
 
 
-def _compiled(cand) -> _Compiled:
-    return _Compiled(Obligation("area", "box", tuple(cand.symbols), {}, (), cand.V, None, functions=cand.functions))
-
-
-def _batched_values(cand, comp, count: int, points_of):
+def _batched_values(cand, comp: CompiledExpressions, count: int, points_of, batch: int = BATCH):
     """V at the points points_of(flat indices) for flat in 0..count-1, a batch at a time so the
-    points never exist all at once; (V, band) as _Grid takes them (band 0: exact float64)."""
+    points never exist all at once; (V, band) as _Grid takes them (band 0: exact float64).
+    ``batch`` applies to candidates without networks; networks always go BATCH points at a time."""
     if not cand.functions:
-        return np.concatenate([comp.evaluate(points_of(np.arange(i, min(i + BATCH, count))))[0]
-                               for i in range(0, count, BATCH)]), 0.0
-    V = np.concatenate([comp.evaluate(points_of(np.arange(i, min(i + BATCH, count))),
-                                      mlp_dtype=torch.float32)[0].astype(np.float32)
-                        for i in range(0, count, BATCH)])
+        return comp.evaluate_batched(count, points_of, batch=batch)[0], 0.0
+    V = comp.evaluate_batched(count, points_of, mlp_dtype=torch.float32, dtype=np.float32)[0]
     sample = np.linspace(0, count - 1, min(SAMPLE, count)).astype(np.int64)
     exact = comp.evaluate(points_of(sample))[0]
     err = float(np.max(np.abs(exact - V[sample].astype(np.float64))))
     return V, SAFETY * err + 1e-6 * (1.0 + float(np.max(np.abs(exact))))
+
+
+def _compute_mesh(cand, sub, axes, batch: int = BATCH) -> _Grid:
+    comp = compile_candidate(cand)
+    count = int(np.prod([len(a) for a in axes]))
+    V, band = _batched_values(cand, comp, count, lambda flat: mesh_points(axes, flat), batch)
+    return _Grid(V, _box_volume(sub), axes, comp if cand.functions else None, band)
 
 
 def _compute_cells(cand, sub, side: int) -> _Grid:
@@ -220,51 +215,37 @@ def _compute_cells(cand, sub, side: int) -> _Grid:
     for st in sub.states:
         lo, hi = float(st.lo), float(st.hi)
         axes.append(lo + (np.arange(side) + 0.5) * ((hi - lo) / side))
-    comp = _compiled(cand)
-    V, band = _batched_values(cand, comp, side ** len(axes), lambda flat: _mesh_points(axes, flat))
-    return _Grid(V, _box_volume(sub), axes, comp if cand.functions else None, band)
+    return _compute_mesh(cand, sub, axes)
 
 
 def _compute_samples(cand, sub, count: int, seed: int) -> _Samples:
     lo = np.array([float(st.lo) for st in sub.states])
     hi = np.array([float(st.hi) for st in sub.states])
     X = lo + (hi - lo) * np.random.default_rng(seed).random((count, len(lo)))
-    comp = _compiled(cand)
+    comp = compile_candidate(cand)
     V, band = _batched_values(cand, comp, count, lambda flat: X[flat])
     return _Samples(V, _box_volume(sub), X, comp if cand.functions else None, band)
 
 
 def values_at(cand, X: np.ndarray) -> np.ndarray:
     """V at the points X (rows), in float64: for plots, uncached."""
-    comp = _compiled(cand)
-    return np.concatenate([comp.evaluate(X[i:i + BATCH])[0] for i in range(0, X.shape[0], BATCH)]) \
-        if X.shape[0] else np.zeros(0)
+    return compile_candidate(cand).evaluate_batched(X.shape[0], lambda flat: X[flat])[0]
 
 
 def _compute_grid(cand, sub, shape) -> _Grid:
     n = len(sub.states)
     side = shape if len(shape) == n else tuple([int(round((shape[0] * shape[-1]) ** (1 / n)))] * n)
     axes = [np.linspace(float(st.lo), float(st.hi), k) for st, k in zip(sub.states, side)]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    X = np.stack([m.ravel() for m in mesh], axis=1)
-    ob = Obligation("area", "box", tuple(cand.symbols), {}, (), cand.V, None, functions=cand.functions)
-    comp = _Compiled(ob)
-    vol = float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
-    if cand.functions:
-        V = np.concatenate([comp.evaluate(X[i:i + 500_000], mlp_dtype=torch.float32)[0].astype(np.float32)
-                            for i in range(0, X.shape[0], 500_000)])
-        sample = np.linspace(0, X.shape[0] - 1, min(SAMPLE, X.shape[0])).astype(np.int64)
-        exact = comp.evaluate(X[sample])[0]
-        err = float(np.max(np.abs(exact - V[sample].astype(np.float64))))
-        band = SAFETY * err + 1e-6 * (1.0 + float(np.max(np.abs(exact))))
-        return _Grid(V, vol, axes, comp, band)
-    return _Grid(comp.evaluate(X)[0], vol, axes)
+    # a node grid of a candidate without networks goes in one batch, so that its values never
+    # depend on numpy giving the same bits in batches of other sizes: the reports' 2-D and 1-D
+    # areas stay reproducible to the last digit (such a grid is small enough to hold at once)
+    return _compute_mesh(cand, sub, axes, batch=max(1, int(np.prod(side))))
 
 
 def sublevel_area(cand, sub, level, shape=DEFAULT_GRID) -> float:
     if level is None:
         return 0.0
-    grid = _grid_values(cand, sub, shape)
+    grid = grid_values(cand, sub, shape)
     return grid.vol * float(grid.count_below(float(level))) / grid.V.shape[0]
 
 

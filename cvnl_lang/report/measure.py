@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvnl_lang.report.area import CELLS, DEFAULT_GRID, SAMPLES, _grid_values
+from cvnl_lang.report.area import CELLS, DEFAULT_GRID, SAMPLES, grid_values
 
 LINE_POINTS = DEFAULT_GRID[0] * DEFAULT_GRID[1]
 CELL_SIDE = 161          # 161^3 = 4.2e6 evaluations per 3-D candidate, computed once and cached
@@ -102,7 +102,7 @@ def sublevel_measure(cand, sub, level, shape=DEFAULT_GRID) -> Measure:
                        "exact (interval)", False)
     if P is not None and n >= 4 and level > 0 and ellipsoid_inside(P, level, sub):
         return Measure(ellipsoid_volume(P, level), n, "exact (ellipsoid inside the domain)", False)
-    grid = _grid_values(cand, sub, layout)
+    grid = grid_values(cand, sub, layout)
     count, below = grid.V.shape[0], float(grid.count_below(level))
     value = grid.vol * below / count  # in sublevel_area's order of operations: 2-D areas stay bit for bit
     stderr = None

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cvnl_lang.report.area import _grid_values, values_at
+from cvnl_lang.report.area import grid_values, values_at
 
 COLORS = {"quadratic": "tab:blue", "neural": "tab:red", "polynomial": "tab:green"}
 PLOT_GRID = (301, 661)
@@ -70,7 +70,7 @@ def _plane_figure(plt, network, sub, sets, candidates):
     n = sub.name
     fig, ax = plt.subplots(figsize=(4.2, 5.6))
     for s in sets:
-        V, _vol, axes = _grid_values(candidates[s.kind][n], sub, PLOT_GRID)
+        V, _vol, axes = grid_values(candidates[s.kind][n], sub, PLOT_GRID)
         Z = V.reshape(len(axes[0]), len(axes[1])).T
         label = _contour(ax, axes[0], axes[1], Z, s)
         ax.plot([], [], color=s.color, ls=s.linestyle, label=label)

@@ -8,7 +8,7 @@ cvxpy is imported lazily by the submodules, so importing this package stays chea
 """
 from cvnl_lang.sos.result import SOSResult
 
-__all__ = ["sos_lyapunov", "SOSResult", "sos_candidates", "sublevel_area"]
+__all__ = ["sos_lyapunov", "SOSResult", "sos_candidates"]
 
 
 def sos_lyapunov(*args, **kwargs) -> SOSResult:
@@ -17,11 +17,6 @@ def sos_lyapunov(*args, **kwargs) -> SOSResult:
 
 
 sos_lyapunov.__doc__ = "See cvnl_lang.sos.expanding_interior.sos_lyapunov."
-
-
-def sublevel_area(*args, **kwargs) -> float:
-    from cvnl_lang.sos.area import sublevel_area as area
-    return area(*args, **kwargs)
 
 
 def sos_candidates(*args, **kwargs) -> dict:

@@ -14,7 +14,7 @@ from lark import Lark, Token, Transformer
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 
 from cvnl_lang.diagnostics import Diagnostic, ModelError, Span
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 
 GRAMMAR_PATH = Path(__file__).resolve().parent.parent / "grammar" / "cvnl.lark"
 
@@ -44,8 +44,8 @@ class _SourceLimit(Exception):
 class _Meta:
     """Start and end of a rule's source text, from its first and last child.
 
-    The parser builds the syntax tree while parsing (lark's embedded transformer), which is about
-    twice as fast as building a lark tree and transforming it; every token is kept so that a rule's
+    The parser builds the syntax tree while parsing (lark's embedded transformer), which spares
+    building a lark tree and walking it a second time; every token is kept so that a rule's
     span starts at its keyword, and punctuation is dropped here."""
 
     __slots__ = ("line", "column", "end_line", "end_column", "empty")
@@ -157,19 +157,19 @@ class _ToAst(_SpanTransformer):
         return c[0]
 
     def import_module(self, meta, c):
-        return ast.Import(module=str(c[0]), span=self._s(meta))
+        return nodes.Import(module=str(c[0]), span=self._s(meta))
 
     def import_file(self, meta, c):
-        return ast.Import(path=str(c[0])[1:-1], span=self._s(meta))
+        return nodes.Import(path=str(c[0])[1:-1], span=self._s(meta))
 
     def _params(self, c):
         return tuple(p for p in c if p is not None)
 
     def _template(self, meta, c, is_coupling: bool):
         name, *rest = c
-        params = [p for p in rest if isinstance(p, ast.ParamDecl)]
-        body = tuple(s for s in rest if s is not None and not isinstance(s, ast.ParamDecl))
-        return ast.Template(str(name), tuple(params), body, is_coupling, span=self._s(meta))
+        params = [p for p in rest if isinstance(p, nodes.ParamDecl)]
+        body = tuple(s for s in rest if s is not None and not isinstance(s, nodes.ParamDecl))
+        return nodes.Template(str(name), tuple(params), body, is_coupling, span=self._s(meta))
 
     def template_def(self, meta, c):
         return self._template(meta, c, False)
@@ -178,38 +178,38 @@ class _ToAst(_SpanTransformer):
         return self._template(meta, c, True)
 
     def value_param(self, meta, c):
-        return ast.ParamDecl(str(c[0]), c[1], False, span=self._s(meta))
+        return nodes.ParamDecl(str(c[0]), c[1], False, span=self._s(meta))
 
     def state_param(self, meta, c):
-        return ast.ParamDecl(str(c[0]), None, True, span=self._s(meta))
+        return nodes.ParamDecl(str(c[0]), None, True, span=self._s(meta))
 
     # -- body statements
     def state_decl(self, meta, c):
-        return ast.StateDecl(c[0], c[1], c[2], span=self._s(meta))
+        return nodes.StateDecl(c[0], c[1], c[2], span=self._s(meta))
 
     def der_set(self, meta, c):
-        return ast.Der(c[0], "=", c[1], span=self._s(meta))
+        return nodes.Der(c[0], "=", c[1], span=self._s(meta))
 
     def der_add(self, meta, c):
-        return ast.Der(c[0], "+=", c[1], span=self._s(meta))
+        return nodes.Der(c[0], "+=", c[1], span=self._s(meta))
 
     def param_stmt(self, meta, c):
-        return ast.Param(str(c[0]), c[1], span=self._s(meta))
+        return nodes.Param(str(c[0]), c[1], span=self._s(meta))
 
     def lvalue(self, meta, c):
-        return ast.LValue(str(c[0]), tuple(c[1:]), span=self._s(meta))
+        return nodes.LValue(str(c[0]), tuple(c[1:]), span=self._s(meta))
 
     lvalue_key = lvalue
 
     def setting_key(self, meta, c):
         k = c[0]
         if isinstance(k, Token):
-            return ast.LValue(str(k), (), span=_tok_span(self.path, k))
+            return nodes.LValue(str(k), (), span=_tok_span(self.path, k))
         return k
 
     def for_stmt(self, meta, c):
         (names, source), *body = c
-        return ast.For(names, source, tuple(s for s in body if s is not None), span=self._s(meta))
+        return nodes.For(names, source, tuple(s for s in body if s is not None), span=self._s(meta))
 
     net_for = for_stmt
 
@@ -220,35 +220,35 @@ class _ToAst(_SpanTransformer):
         return tuple(str(t) for t in c)
 
     def range_source(self, meta, c):
-        return ast.RangeSource(c[0], c[1], span=self._s(meta))
+        return nodes.RangeSource(c[0], c[1], span=self._s(meta))
 
     def list_source(self, meta, c):
-        return ast.ListSource(c[0], span=self._s(meta))
+        return nodes.ListSource(c[0], span=self._s(meta))
 
     # -- network
     def network_def(self, meta, c):
-        return ast.Network(str(c[0]), tuple(s for s in c[1:] if s is not None), span=self._s(meta))
+        return nodes.Network(str(c[0]), tuple(s for s in c[1:] if s is not None), span=self._s(meta))
 
     def _args(self, c):
         return tuple(a for a in c if a is not None)
 
     def subsystem_inst(self, meta, c):
-        return ast.SubsystemInst(c[0], str(c[1]), self._args(c[2:]), span=self._s(meta))
+        return nodes.SubsystemInst(c[0], str(c[1]), self._args(c[2:]), span=self._s(meta))
 
     def subsystem_inline(self, meta, c):
-        return ast.SubsystemInline(c[0], tuple(s for s in c[1:] if s is not None), span=self._s(meta))
+        return nodes.SubsystemInline(c[0], tuple(s for s in c[1:] if s is not None), span=self._s(meta))
 
     def named_arg(self, meta, c):
-        return ast.Arg(str(c[0]), c[1], span=self._s(meta))
+        return nodes.Arg(str(c[0]), c[1], span=self._s(meta))
 
     def positional_arg(self, meta, c):
-        return ast.Arg(None, c[0], span=self._s(meta))
+        return nodes.Arg(None, c[0], span=self._s(meta))
 
     def coupling_inst(self, meta, c):
-        return ast.CouplingInst(c[0], c[1], str(c[2]), self._args(c[3:]), span=self._s(meta))
+        return nodes.CouplingInst(c[0], c[1], str(c[2]), self._args(c[3:]), span=self._s(meta))
 
     def coupling_inline(self, meta, c):
-        return ast.CouplingInline(c[0], c[1], tuple(d for d in c[2:] if d is not None), span=self._s(meta))
+        return nodes.CouplingInline(c[0], c[1], tuple(d for d in c[2:] if d is not None), span=self._s(meta))
 
     coupling_block = coupling_inline
 
@@ -256,58 +256,58 @@ class _ToAst(_SpanTransformer):
         kind, *rest = c
         settings = rest[-1]
         targets = tuple(t for t in rest[:-1] if t is not None)
-        return ast.Lyapunov(str(kind), targets, settings, span=self._s(meta))
+        return nodes.Lyapunov(str(kind), targets, settings, span=self._s(meta))
 
     def verify_stmt(self, meta, c):
-        return ast.Verify(c[0], span=self._s(meta))
+        return nodes.Verify(c[0], span=self._s(meta))
 
     def settings_block(self, meta, c):
-        return ast.Settings(tuple(e for e in c if e is not None), span=self._s(meta))
+        return nodes.Settings(tuple(e for e in c if e is not None), span=self._s(meta))
 
     def setting_value(self, meta, c):
-        return ast.SettingValue(str(c[0]), c[1], span=self._s(meta))
+        return nodes.SettingValue(str(c[0]), c[1], span=self._s(meta))
 
     def setting_block(self, meta, c):
-        return ast.SettingBlock(c[0], c[1], span=self._s(meta))
+        return nodes.SettingBlock(c[0], c[1], span=self._s(meta))
 
     def string_value(self, meta, c):
         t = c[0]
-        return ast.String(str(t)[1:-1], span=_tok_span(self.path, t))
+        return nodes.String(str(t)[1:-1], span=_tok_span(self.path, t))
 
     # -- expressions
     def number(self, meta, c):
-        return self._sized(ast.Number(str(c[0]), span=self._s(meta)), c)
+        return self._sized(nodes.Number(str(c[0]), span=self._s(meta)), c)
 
     def name(self, meta, c):
-        return self._sized(ast.Name(str(c[0]), span=self._s(meta)), c)
+        return self._sized(nodes.Name(str(c[0]), span=self._s(meta)), c)
 
     def call(self, meta, c):
-        return self._sized(ast.Call(str(c[0]), tuple(a for a in c[1:] if a is not None), span=self._s(meta)), c)
+        return self._sized(nodes.Call(str(c[0]), tuple(a for a in c[1:] if a is not None), span=self._s(meta)), c)
 
     def sum_over(self, meta, c):
-        return self._sized(ast.SumOver(str(c[0]), c[1], c[2], c[3], span=self._s(meta)), c)
+        return self._sized(nodes.SumOver(str(c[0]), c[1], c[2], c[3], span=self._s(meta)), c)
 
     def list_literal(self, meta, c):
-        return self._sized(ast.ListLiteral(tuple(a for a in c if a is not None), span=self._s(meta)), c)
+        return self._sized(nodes.ListLiteral(tuple(a for a in c if a is not None), span=self._s(meta)), c)
 
     def neg(self, meta, c):
-        return self._sized(ast.Neg(c[0], span=self._s(meta)), c)
+        return self._sized(nodes.Neg(c[0], span=self._s(meta)), c)
 
     def _bin(op):  # noqa: N805  (a factory used in the class body)
         def f(self, meta, c):
-            return self._sized(ast.Binary(op, c[0], c[1], span=self._s(meta)), c)
+            return self._sized(nodes.Binary(op, c[0], c[1], span=self._s(meta)), c)
         return f
 
     add, sub, mul, div = _bin("+"), _bin("-"), _bin("*"), _bin("/")
 
     def pow(self, meta, c):
-        return self._sized(ast.Power(c[0], c[1], span=self._s(meta)), c)
+        return self._sized(nodes.Power(c[0], c[1], span=self._s(meta)), c)
 
     def index(self, meta, c):
-        return self._sized(ast.Index(c[0], c[1], span=self._s(meta)), c)
+        return self._sized(nodes.Index(c[0], c[1], span=self._s(meta)), c)
 
     def member(self, meta, c):
-        return self._sized(ast.Member(c[0], str(c[1]), span=self._s(meta)), c)
+        return self._sized(nodes.Member(c[0], str(c[1]), span=self._s(meta)), c)
 
 
 _ACTIVE = _ToAst()
@@ -363,7 +363,7 @@ def syntax_diagnostic(e: UnexpectedInput, path: str, text: str) -> Diagnostic:
                       hint=hint)
 
 
-def parse_text(text: str, path: str = "<string>") -> ast.Module:
+def parse_text(text: str, path: str = "<string>") -> nodes.Module:
     """Parse one `.net` file; raises ModelError (E0xx) on a syntax error."""
     parser = _parser()
     _ACTIVE._begin(path)  # the embedded transformer stamps spans with this path
@@ -383,7 +383,7 @@ def parse_text(text: str, path: str = "<string>") -> ast.Module:
                                      hint="split it with `param` definitions or a sum(k in a..b: ...)")])
     comments = collect_comments(text)
     blanks = frozenset(i for i, line in enumerate(text.splitlines(), start=1) if not line.strip())
-    return ast.Module(items, path, tuple(comments), blanks)
+    return nodes.Module(items, path, tuple(comments), blanks)
 
 
 _STATEMENT_START = re.compile(r"\s*(state|der|param|subsystem|coupling|lyapunov|verify|import|for)\b")
@@ -426,15 +426,15 @@ def _more_syntax_errors(parser, text: str, path: str, first: Diagnostic) -> list
 
 
 MAX_EXPR_DEPTH = 200  # every later pass walks expressions recursively; beyond this, refuse politely
-_EXPR_TYPES = (ast.Number, ast.Name, ast.String, ast.Index, ast.Member, ast.Call, ast.SumOver, ast.ListLiteral,
-               ast.Neg, ast.Binary, ast.Power)
+_EXPR_TYPES = (nodes.Number, nodes.Name, nodes.String, nodes.Index, nodes.Member, nodes.Call, nodes.SumOver, nodes.ListLiteral,
+               nodes.Neg, nodes.Binary, nodes.Power)
 
 
 def _too_deep(items):
     """The first expression node nested deeper than MAX_EXPR_DEPTH (iterative: no recursion).
 
     Depth is that of the lowered expression: a flat chain `a + b + ... + z` is one sum, which
-    lowering balances, so it counts ast.lowered_chain_depth levels, not one per operator."""
+    lowering balances, so it counts nodes.lowered_chain_depth levels, not one per operator."""
     stack = [(it, 0) for it in items]
     while stack:
         node, depth = stack.pop()
@@ -443,9 +443,9 @@ def _too_deep(items):
             continue
         if not hasattr(node, "__dataclass_fields__"):
             continue
-        if isinstance(node, ast.Binary):
-            first, links = ast.chain(node)
-            d = depth + ast.lowered_chain_depth(len(links) + 1)
+        if isinstance(node, nodes.Binary):
+            first, links = nodes.chain(node)
+            d = depth + nodes.lowered_chain_depth(len(links) + 1)
             if d > MAX_EXPR_DEPTH:
                 return node
             stack.append((first, d))
@@ -460,7 +460,7 @@ def _too_deep(items):
     return None
 
 
-def collect_comments(text: str) -> list[ast.Comment]:
+def collect_comments(text: str) -> list[nodes.Comment]:
     """Comments are ignored by the grammar; the formatter re-inserts them by line.
 
     A '#' inside a string literal is not a comment; strings cannot span lines."""
@@ -471,12 +471,12 @@ def collect_comments(text: str) -> list[ast.Comment]:
             if ch == '"':
                 in_string = not in_string
             elif ch == "#" and not in_string:
-                out.append(ast.Comment(line[col - 1:].rstrip(), lineno, col))
+                out.append(nodes.Comment(line[col - 1:].rstrip(), lineno, col))
                 break
     return out
 
 
-def parse_file(path: str | Path) -> ast.Module:
+def parse_file(path: str | Path) -> nodes.Module:
     p = Path(path)
     try:
         data = p.read_bytes()

@@ -10,8 +10,9 @@ means every leaf is a region leaf (the region is empty).
 ``leaves`` (n x 2d: lo_1, hi_1, lo_2, hi_2, ... per row) and ``tests`` (n) are packed arrays:
 ``{"encoding": "zlib+base64", "dtype": "<f8" | "<i4", "shape": [...], "data": "..."}``, the
 little-endian bytes deflated and base64-encoded, so every float is exact. Why packed: a run holds
-a million leaves; as JSON numbers they cost seconds of encoding and pickling and ~70 MB of cache,
-packed ~0.1 s and ~12 MB (bisection leaves share most mantissa bytes, so they deflate ~4x).
+a million leaves; as JSON numbers they cost seconds of encoding and pickling and tens of megabytes
+of cache, packed a small fraction of both (bisection leaves share most mantissa bytes, so they
+deflate well).
 Format 1 held the same data as nested JSON lists (floats as Python's repr, which round-trips).
 
 This module is free of torch: the arb re-check reads certificates with it.

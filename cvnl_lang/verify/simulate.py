@@ -14,7 +14,7 @@ import sympy as sp
 
 from cvnl_lang.compiler.ir import SystemIR
 from cvnl_lang.compiler.symbolic import state_symbol, to_sympy
-from cvnl_lang.verify.verifiers.numeric import mlp_value_grad
+from cvnl_lang.grid import mlp_value_grad
 
 
 def network_field(ir: SystemIR):

@@ -30,12 +30,12 @@ from fractions import Fraction
 
 import numpy as np
 
-# the dense R and the product R·C cost O(n^3) in ball arithmetic: at 600 states ~2 s for a real
-# eigenvalue, ~5 s for a complex one (two real products); 1500 states take ~15 times that.
+# the dense R and the product R·C cost O(n^3) in ball arithmetic (a complex eigenvalue about twice a
+# real one: two real products), seconds at a few hundred states and growing with the cube.
 # Larger networks get the float eigenvalue only
 MAX_STATES = 1500
-# the exact characteristic polynomial and its root enclosures take ~0.1 s at 100 states (Fractions
-# grow with the degree): the fallback for small matrices only
+# the exact characteristic polynomial and its root enclosures get expensive fast (Fractions grow
+# with the degree): the fallback for small matrices only
 CHARPOLY_MAX = 100
 KRAWCZYK_ITERATIONS = 12
 NEWTON_STEPS = 3

@@ -7,9 +7,10 @@ import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
-# dense LAPACK up to this size (600 states take ~0.3 s); ARPACK above it
+# dense LAPACK up to this size, where a full decomposition is still quick; ARPACK above it
 DENSE_MAX = 400
-# ARPACK can fail on clustered spectra: dense LAPACK is the fallback up to this size (~30 s)
+# ARPACK can fail on clustered spectra: dense LAPACK is the fallback up to this size (the largest
+# a dense decomposition handles in seconds rather than minutes)
 DENSE_FALLBACK_MAX = 4000
 ARPACK_EIGENVALUES = 6
 

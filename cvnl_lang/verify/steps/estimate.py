@@ -16,7 +16,7 @@ import sympy as sp
 import torch
 
 from cvnl_lang.compiler.obligation import Constraint, Obligation
-from cvnl_lang.verify.verifiers.numeric import _Compiled
+from cvnl_lang.grid import CompiledObligation as _Compiled
 
 GRID_SIDE = 161
 # grids kept for reuse, least recently used dropped first: memory stays bounded however many
@@ -67,7 +67,7 @@ class _SubsystemModel:
                 for lo, hi in bbox]
         mesh = np.meshgrid(*axes, indexing="ij")
         X = np.stack([m.ravel() for m in mesh], axis=1)
-        # networks in float32: twice as fast, and an estimate only steers the certified searches
+        # networks in float32: an estimate only steers the certified searches, so its precision is spare
         vals = self.compiled.evaluate(X, mlp_dtype=torch.float32)
         return X, vals + [local_variation(vals[0], tuple(len(a) for a in axes))]
 

@@ -24,9 +24,9 @@ def _lin(terms: list[tuple[float, str]], bias: float | None) -> str:
     return parts[0] if len(parts) == 1 else "(+ " + " ".join(parts) + ")"
 
 
-# A run emits hundreds of files over the same few networks; printing a 2x30 net and its gradient
-# exactly takes ~0.2 s, so the text is kept per (network contents, dialect). Bounded: a long-lived
-# process that prints many networks drops the oldest.
+# A run emits hundreds of files over the same few networks, and printing a net and its gradient
+# exactly costs far more than writing a file, so the text is kept per (network contents,
+# dialect). Bounded: a long-lived process that prints many networks drops the oldest.
 _MEMO: dict[tuple, tuple[list[str], frozenset[str]]] = {}
 _MEMO_LIMIT = 256
 

@@ -35,6 +35,6 @@
 (assert (<= 0.2 (V_A A.x A.y)))
 (assert (<= (V_A A.x A.y) 0.8))
 (assert (<= (* 0.5 (* B.z B.z)) 0.45))
-(assert (> (+ (* A.y (V_A.grad0 A.x A.y)) (* (+ (- A.x) (- A.y) (* 0.1 B.z)) (V_A.grad1 A.x A.y))) (- 0.0001)))
+(assert (> (+ (* A.y (V_A.grad0 A.x A.y)) (* 0.1 B.z (V_A.grad1 A.x A.y)) (* (+ (- A.x) (- A.y)) (V_A.grad1 A.x A.y))) (- 0.0001)))
 (check-sat)
 (exit)
