@@ -53,11 +53,11 @@ def run_one(args) -> dict:
         if args.profile:
             import cProfile
             prof = cProfile.Profile()
-            rc = prof.runcall(verify_model, model, out / "run", **kw)
+            rc = prof.runcall(verify_model, model, out / "run", **kw).exit_code
             Path(args.profile).mkdir(parents=True, exist_ok=True)
             prof.dump_stats(str(Path(args.profile) / f"vdp{args.one}.prof"))
             return rc
-        return verify_model(model, out / "run", **kw)
+        return verify_model(model, out / "run", **kw).exit_code
 
     t0 = time.perf_counter()
     if args.dask:

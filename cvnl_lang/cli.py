@@ -13,8 +13,7 @@ import importlib.util
 import importlib
 import sys
 
-EXIT_OK, EXIT_REFUTED, EXIT_UNKNOWN, EXIT_MODEL, EXIT_TOOL, EXIT_INTERNAL = 0, 1, 2, 3, 4, 70
-EXIT_INTERRUPTED = 130  # 128 + SIGINT; SIGTERM gives 143
+from cvnl_lang.exit_codes import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_MODEL, EXIT_OK
 
 # subcommand -> (module, one-line help). Order is the order shown in --help.
 COMMANDS = {

@@ -3,7 +3,9 @@
 Reads ``RUN_DIR/ir.json`` (the compiled model), ``RUN_DIR/bounds.json`` (every constant the verification
 certified: the record documented in ``cvnl_lang.compiler.backends.smtlib.levels``) and, for neural stages,
 ``RUN_DIR/weights/<S>.npz`` (arrays W0, b0, W1, b1, ... with W of shape (out, in), the last layer linear with one
-output). Writes ``OUT/<stage>/<dialect>/<id>.smt2`` (OUT defaults to RUN_DIR/smt).
+output). Writes ``OUT/<stage>/<dialect>/<id>.smt2`` (OUT defaults to RUN_DIR/smt/paper): the paper's
+inequalities at the certified constants. They are implied by the decided statements a run writes itself
+(``RUN_DIR/smt/<dialect>/``, listed in ``RUN_DIR/smt/manifest.json``), which relax sources to boxes.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ E_RUN_DIR = "E403"
 
 def add_arguments(parser) -> None:
     parser.add_argument("run_dir", metavar="RUN_DIR", help="folder of a finished `cvnlc verify` run")
-    parser.add_argument("-o", "--output", default=None, help="output folder (default RUN_DIR/smt)")
+    parser.add_argument("-o", "--output", default=None, help="output folder (default RUN_DIR/smt/paper)")
     parser.add_argument("--no-source", action="store_true", help="leave source locations out of the headers")
 
 
@@ -58,7 +60,7 @@ def run(args) -> int:
         raise ModelError([Diagnostic(E_RUN_DIR, f"cannot read the run in {run_dir}: {e}", None)]) from None
     der = derive(ir)
     neural = load_neural(der, run_dir / "weights")
-    out = Path(args.output) if args.output else run_dir / "smt"
+    out = Path(args.output) if args.output else run_dir / "smt" / "paper"
     try:
         paths = emit_for_run(ir, der, record, out, neural=neural, with_source=not args.no_source)
     except (KeyError, ValueError) as e:

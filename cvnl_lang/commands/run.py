@@ -23,7 +23,8 @@ def add_arguments(p):
 
 def run(args) -> int:
     from cvnl_lang.commands.verify import machine_jobs, recheck_run
-    from cvnl_lang.verify.run.job import load_ir, verify_model
+    from cvnl_lang.compiler.load import load_ir
+    from cvnl_lang.verify.run.job import verify_model
     out = Path(args.out)
     ir = load_ir(Path(args.model))
     from cvnl_lang.commands.compile import write_outputs
@@ -41,7 +42,7 @@ def run(args) -> int:
                   executor=executor)
     rc = verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
                       plots=not args.no_plots, ir=ir, jobs=args.jobs,
-                      fallback_jobs=machine_jobs(), executor=executor)
+                      fallback_jobs=machine_jobs(), executor=executor).exit_code
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())
     return rc

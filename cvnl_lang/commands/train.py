@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from cvnl_lang.compiler.load import load_ir
 from cvnl_lang.diagnostics import Diagnostic, ModelError
 
 HELP = "train neural Lyapunov functions (Zubov PDE)"
@@ -21,29 +22,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print {subsystem: weights path} as JSON")
     parser.add_argument("--scheduler", help="run the training scripts as tasks of a Dask cluster at this address "
                                             "(tcp://HOST:PORT; its workers must share this file system)")
-
-
-def load_ir(path: Path):
-    """A SystemIR from a .net file (through the language front end) or a compiled DIR/ir.json."""
-    from cvnl_lang.compiler.ir import SystemIR
-    if path.is_dir():
-        ir_file = path / "ir.json"
-        if not ir_file.is_file():
-            raise ModelError([Diagnostic("E101", f"{path} is a directory without ir.json",
-                                         hint="run `cvnlc compile MODEL -o DIR` first, or pass the .net file")])
-        try:
-            return SystemIR.loads(ir_file.read_text(encoding="utf-8"))
-        except (ValueError, KeyError, TypeError) as e:
-            raise ModelError([Diagnostic("E101", f"{ir_file} is not a valid cvnl IR file: {type(e).__name__}: {e}")])
-    if not path.is_file():
-        raise ModelError([Diagnostic("E101", f"no such file or directory: {path}")])
-    try:
-        from cvnl_lang.semantics import load_model
-    except ImportError:
-        raise ModelError([Diagnostic("E101", "this build cannot read .net files yet (cvnl_lang.semantics.load_model "
-                                             "is missing)", hint="pass a compiled directory with ir.json")])
-    result = load_model(path)
-    return getattr(result, "ir", result)
 
 
 def run(args) -> int:

@@ -33,7 +33,7 @@ def run(args) -> int:
     rc = verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
                       search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
                       jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
-                      incremental=args.incremental)
+                      incremental=args.incremental).exit_code
     if rc == 0 and getattr(args, "recheck", False):
         rc = recheck_run(Path(args.out), args.jobs or machine_jobs())
     return rc

@@ -55,10 +55,10 @@ def lower_module(model, bag: DiagnosticBag) -> ir.SystemIR:
     from cvnl_lang.semantics.lyapunov import lower_lyapunov
     from cvnl_lang.semantics.model import NetworkBuilder
     from cvnl_lang.semantics.strategy import lower_verify
-    from cvnl_lang.syntax import ast
+    from cvnl_lang.syntax import nodes
 
     root = model.root
-    nets = [it for it in root.items if isinstance(it, ast.Network)]
+    nets = [it for it in root.items if isinstance(it, nodes.Network)]
     if not nets:
         bag.error("E108", "no `network { ... }` in this file", Span(root.path, 1, 1, 1, 2),
                   hint="a model file declares one network; library files are imported")

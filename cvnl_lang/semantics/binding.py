@@ -5,7 +5,7 @@ from fractions import Fraction
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import Span
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, as_int, evaluate
 from cvnl_lang.semantics.values import Const, ListVal, Sym, Value
 
@@ -16,13 +16,13 @@ def note(span: Span | None, what: str) -> tuple[str, ...]:
     return (f"in {what} at {span}",) if span is not None else ()
 
 
-def loop_bindings(f: ast.For, scope: Scope) -> list[dict[str, Value]]:
+def loop_bindings(f: nodes.For, scope: Scope) -> list[dict[str, Value]]:
     """One dict of loop-variable values per iteration."""
     def num(k: int) -> Const:
         return Const(ir.Num(str(k)), Fraction(k))
 
     src = f.source
-    if isinstance(src, ast.RangeSource):
+    if isinstance(src, nodes.RangeSource):
         if len(f.vars) != 1:
             raise scope.error("E209", "a range gives one loop variable", src.span)
         lo = as_int(evaluate(src.lo, scope), src.lo.span, scope, "a range bound")
@@ -32,7 +32,7 @@ def loop_bindings(f: ast.For, scope: Scope) -> list[dict[str, Value]]:
         scope.expansions.spend(max(0, hi - lo + 1), src.span, scope)
         return [{f.vars[0]: num(k)} for k in range(lo, hi + 1)]
     e = src.expr
-    if isinstance(e, ast.Call) and e.fn == "nonzeros":
+    if isinstance(e, nodes.Call) and e.fn == "nonzeros":
         if len(e.args) != 1:
             raise scope.error("E107", "nonzeros() takes one matrix", e.span)
         m = evaluate(e.args[0], scope)
@@ -84,12 +84,12 @@ def bind_loop(scope: Scope, binding: dict[str, Value], span) -> Scope:
     return inner
 
 
-def bind_arguments(tpl: ast.Template, args: tuple[ast.Arg, ...], caller: Scope, inner: Scope,
+def bind_arguments(tpl: nodes.Template, args: tuple[nodes.Arg, ...], caller: Scope, inner: Scope,
                    call_span: Span | None) -> dict[str, Value] | None:
     """Template parameters <- call arguments (positional, then named, then defaults)."""
     params = list(tpl.params)
     names = [p.name for p in params]
-    given: dict[str, tuple[ast.Arg, Value | str]] = {}
+    given: dict[str, tuple[nodes.Arg, Value | str]] = {}
     ok = True
     positional_done = False
     for k, a in enumerate(args):
@@ -119,7 +119,7 @@ def bind_arguments(tpl: ast.Template, args: tuple[ast.Arg, ...], caller: Scope, 
         decl = params[names.index(pname)]
         try:
             if decl.is_state:
-                if not isinstance(a.value, ast.Name):
+                if not isinstance(a.value, nodes.Name):
                     raise caller.error("E209", f"`{pname}` expects a state name (e.g. x1)", a.value.span)
                 given[pname] = (a, a.value.id)
             else:

@@ -6,7 +6,7 @@ states of i and j (E201 otherwise); inside a coupling template `target` is i and
 from __future__ import annotations
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, define_param, evaluate, resolve_lvalue
 from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
 from cvnl_lang.semantics.values import ListVal
@@ -22,7 +22,7 @@ class CouplingLowering:
             raise scope.error("E210", f"a coupling connects two different subsystems, not {target} to itself",
                               s.span)
         subsystems = scope.subsystems
-        if isinstance(s, ast.CouplingInline):
+        if isinstance(s, nodes.CouplingInline):
             sc = scope.child(coupling=(target, source))
             for d in s.body:
                 try:
@@ -47,11 +47,11 @@ class CouplingLowering:
     def _coupling_body(self, body, scope: Scope, target: str, source: str, span) -> None:
         for st in body:
             try:
-                if isinstance(st, ast.Der):
+                if isinstance(st, nodes.Der):
                     self._coupling_term(st, scope, target, source, span)
-                elif isinstance(st, ast.Param):
+                elif isinstance(st, nodes.Param):
                     define_param(st, scope)
-                elif isinstance(st, ast.For):
+                elif isinstance(st, nodes.For):
                     for b in loop_bindings(st, scope):
                         self._coupling_body(st.body, bind_loop(scope, b, st.span), target, source, span)
                 else:
@@ -59,14 +59,14 @@ class CouplingLowering:
             except EvalError:
                 continue
 
-    def _coupled(self, lv: ast.LValue, scope: Scope) -> str:
+    def _coupled(self, lv: nodes.LValue, scope: Scope) -> str:
         name = resolve_lvalue(lv, scope)
         if name not in (scope.subsystems or {}):
             raise scope.error("E101", f"unknown subsystem `{name}`", lv.span,
                               hint=_suggest(name, scope.subsystems or ()))
         return name
 
-    def _coupling_term(self, d: ast.Der, scope: Scope, target: str, source: str, span) -> None:
+    def _coupling_term(self, d: nodes.Der, scope: Scope, target: str, source: str, span) -> None:
         if d.op != "+=":
             raise scope.error("E209", "a coupling adds a term: write `der x += ...`", d.span)
         state = resolve_lvalue(d.target, scope)

@@ -13,7 +13,7 @@ from fractions import Fraction
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import DiagnosticBag, Span
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.syntax.parser import MAX_NAME_LENGTH
 from cvnl_lang.semantics.values import (MAX_EXPONENT, Const, ListVal, Sym, Value, approx, approx_apply,
                                         const_problem, exact_call, exact_pow, literal_problem, literal_value,
@@ -100,18 +100,18 @@ def as_int(v: Value, span: Span | None, scope: Scope, what: str = "an index") ->
     return v.value.numerator
 
 
-def _flatten(e) -> tuple[ast.Name, list] | None:
+def _flatten(e) -> tuple[nodes.Name, list] | None:
     """Name[i][j]... -> (Name, [i, j]); None for anything else."""
     idx = []
-    while isinstance(e, ast.Index):
+    while isinstance(e, nodes.Index):
         idx.append(e.index)
         e = e.base
-    if isinstance(e, ast.Name):
+    if isinstance(e, nodes.Name):
         return e, list(reversed(idx))
     return None
 
 
-def resolve_lvalue(lv: ast.LValue, scope: Scope) -> str:
+def resolve_lvalue(lv: nodes.LValue, scope: Scope) -> str:
     """The IR name of a declared (or referenced) lvalue: x -> "x", S[i] -> "S3"."""
     idx = []
     for i in lv.indices:
@@ -142,14 +142,14 @@ def _scalar(v: Value, span: Span | None, scope: Scope) -> Const | Sym:
 
 
 def evaluate(e, scope: Scope) -> Value:
-    if isinstance(e, ast.Number):
+    if isinstance(e, nodes.Number):
         problem = literal_problem(e.text)
         if problem is not None:
             raise scope.error("E214", problem, e.span)
         return Const(ir.Num(e.text), literal_value(e.text))
-    if isinstance(e, ast.Name):
+    if isinstance(e, nodes.Name):
         return _name(e, scope)
-    if isinstance(e, ast.Neg):
+    if isinstance(e, nodes.Neg):
         a = _scalar(evaluate(e.arg, scope), e.arg.span, scope)
         if isinstance(a, Const):
             value = -a.value if a.value is not None else None
@@ -159,21 +159,21 @@ def evaluate(e, scope: Scope) -> Value:
             return Const(ir.Bin("*", ir.Num("-1"), a.expr), value, approx_value)
         # -e is lowered as (-1) * e: one shape for negation, the one sympy uses too
         return Sym(ir.Bin("*", ir.Num("-1"), a.expr))
-    if isinstance(e, ast.Binary):
+    if isinstance(e, nodes.Binary):
         return _chain(e, scope)
-    if isinstance(e, ast.Power):
+    if isinstance(e, nodes.Power):
         return _power(e, scope)
-    if isinstance(e, ast.Call):
+    if isinstance(e, nodes.Call):
         return _call(e, scope)
-    if isinstance(e, ast.Index):
+    if isinstance(e, nodes.Index):
         return _index(e, scope)
-    if isinstance(e, ast.Member):
+    if isinstance(e, nodes.Member):
         return _member(e, scope)
-    if isinstance(e, ast.SumOver):
+    if isinstance(e, nodes.SumOver):
         return _sum(e, scope)
-    if isinstance(e, ast.ListLiteral):
+    if isinstance(e, nodes.ListLiteral):
         return _list(e, scope)
-    if isinstance(e, ast.String):
+    if isinstance(e, nodes.String):
         raise scope.error("E209", "a string is not a value here", e.span)
     raise scope.error("E209", "unsupported expression", getattr(e, "span", None))
 
@@ -187,13 +187,13 @@ def _checked(c: Const, span: Span | None, scope: Scope) -> Const:
     raise scope.error("E214", problem, span)
 
 
-def _chain(e: ast.Binary, scope: Scope) -> Value:
+def _chain(e: nodes.Binary, scope: Scope) -> Value:
     """`t0 o1 t1 o2 t2 ...` (one precedence level), evaluated without recursing along the chain.
 
-    Up to ast.CHAIN_AS_WRITTEN operands lower as written, left to right; a longer chain lowers to
+    Up to nodes.CHAIN_AS_WRITTEN operands lower as written, left to right; a longer chain lowers to
     a balanced tree of the same value (and the same points where it is undefined), so the depth
     of the lowered expression, which every later pass walks recursively, grows only logarithmically."""
-    first, links = ast.chain(e)
+    first, links = nodes.chain(e)
     operands = [_scalar(evaluate(first, scope), first.span, scope)]
     for link in links:
         operands.append(_scalar(evaluate(link.right, scope), link.right.span, scope))
@@ -201,9 +201,9 @@ def _chain(e: ast.Binary, scope: Scope) -> Value:
             raise scope.error("E211", "division by zero", link.span)
     ops = [link.op for link in links]
     spans = [link.span for link in links]
-    if ast.op_group(e.op) == "sum":
+    if nodes.op_group(e.op) == "sum":
         return _balanced(operands, ops, spans, scope)
-    if len(operands) <= ast.CHAIN_AS_WRITTEN:
+    if len(operands) <= nodes.CHAIN_AS_WRITTEN:
         return _as_written(operands, ops, spans, scope)
     # a long product: t0 * (the factors after `*`) / (the factors after `/`), each a balanced tree
     numerator = [operands[0]] + [v for o, v in zip(ops, operands[1:]) if o == "*"]
@@ -232,7 +232,7 @@ _FLIP = {"+": "-", "-": "+"}
 def _balanced(operands: list, ops: list[str], spans: list, scope: Scope) -> Value:
     """t0 o1 t1 ... with o in {+, -}: as written when short, else split in the middle into
     L o_m (t_m o' ...), the operators after a `-` flipped so the value is the same."""
-    if len(operands) <= ast.CHAIN_AS_WRITTEN:
+    if len(operands) <= nodes.CHAIN_AS_WRITTEN:
         return _as_written(operands, ops, spans, scope)
     m = len(operands) // 2
     left = _balanced(operands[:m], ops[:m - 1], spans[:m - 1], scope)
@@ -264,7 +264,7 @@ def _const_bin(op: str, a: Fraction | None, b: Fraction | None, span: Span | Non
     return {"+": a + b, "-": a - b, "*": a * b}.get(op) if op != "/" else a / b
 
 
-def _power(e: ast.Power, scope: Scope) -> Value:
+def _power(e: nodes.Power, scope: Scope) -> Value:
     a = _scalar(evaluate(e.base, scope), e.base.span, scope)
     b = _scalar(evaluate(e.exponent, scope), e.exponent.span, scope)
     if isinstance(b, Const):
@@ -287,7 +287,7 @@ def _power(e: ast.Power, scope: Scope) -> Value:
     return Sym(tree)
 
 
-def _list(e: ast.ListLiteral, scope: Scope) -> ListVal:
+def _list(e: nodes.ListLiteral, scope: Scope) -> ListVal:
     items = []
     for it in e.items:
         v = evaluate(it, scope)
@@ -325,7 +325,7 @@ def _shape_text(shape: tuple[int, ...] | None) -> str:
     return "a " + "x".join(str(d) for d in shape) + " list"
 
 
-def define_param(p: ast.Param, scope: Scope) -> None:
+def define_param(p: nodes.Param, scope: Scope) -> None:
     """`param name = value`; a definition with an error leaves the name failed, so that its uses
     are skipped quietly instead of each reporting an unknown name."""
     if p.name in scope.values:
@@ -337,7 +337,7 @@ def define_param(p: ast.Param, scope: Scope) -> None:
         raise
 
 
-def _name(e: ast.Name, scope: Scope) -> Value:
+def _name(e: nodes.Name, scope: Scope) -> Value:
     if e.id in scope.values:
         return scope.values[e.id]
     if e.id in scope.failed:
@@ -352,7 +352,7 @@ def _name(e: ast.Name, scope: Scope) -> Value:
     raise scope.error("E101", f"unknown name `{e.id}`", e.span, hint=hint)
 
 
-def _call(e: ast.Call, scope: Scope) -> Value:
+def _call(e: nodes.Call, scope: Scope) -> Value:
     if e.fn == "len":
         if len(e.args) != 1:
             raise scope.error("E107", "len() takes one argument", e.span)
@@ -380,12 +380,12 @@ def _call(e: ast.Call, scope: Scope) -> Value:
     return Sym(tree)
 
 
-def _index(e: ast.Index, scope: Scope) -> Value:
+def _index(e: nodes.Index, scope: Scope) -> Value:
     flat = _flatten(e)
     if flat is not None and flat[0].id not in scope.values:
         # an indexed family name: a state x[k] of this subsystem, or a subsystem S[i] (needs `.state`)
         root, idx_exprs = flat
-        name = resolve_lvalue(ast.LValue(root.id, tuple(idx_exprs), root.span), scope)
+        name = resolve_lvalue(nodes.LValue(root.id, tuple(idx_exprs), root.span), scope)
         if scope.states is not None and name in scope.states:
             return Sym(ir.Var(scope.states[name], name))
         if scope.subsystems is not None and name in scope.subsystems:
@@ -408,7 +408,7 @@ def _subsystem_of(base, scope: Scope) -> str:
     root, idx = flat
     if scope.coupling is not None and not idx and root.id in ("target", "source"):
         return scope.coupling[0] if root.id == "target" else scope.coupling[1]
-    name = resolve_lvalue(ast.LValue(root.id, tuple(idx), root.span), scope)
+    name = resolve_lvalue(nodes.LValue(root.id, tuple(idx), root.span), scope)
     if scope.states is not None and scope.coupling is None:
         raise scope.error("E212", f"a subsystem's equations use only its own states, not states of `{name}`",
                           base.span, hint="put terms that involve another subsystem in a `coupling`")
@@ -418,7 +418,7 @@ def _subsystem_of(base, scope: Scope) -> str:
     return name
 
 
-def _member(e: ast.Member, scope: Scope) -> Value:
+def _member(e: nodes.Member, scope: Scope) -> Value:
     sub = _subsystem_of(e.base, scope)
     state, span = e.name, e.span
     if e.name in scope.state_params:
@@ -435,7 +435,7 @@ def _member(e: ast.Member, scope: Scope) -> Value:
     return Sym(ir.Var(sub, state))
 
 
-def _sum(e: ast.SumOver, scope: Scope) -> Value:
+def _sum(e: nodes.SumOver, scope: Scope) -> Value:
     lo = as_int(evaluate(e.lo, scope), e.lo.span, scope, "a sum bound")
     hi = as_int(evaluate(e.hi, scope), e.hi.span, scope, "a sum bound")
     if hi - lo + 1 > MAX_SUM_TERMS:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cvnl_lang.diagnostics import DiagnosticBag, ModelError
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.syntax.parser import parse_file, parse_text
 
 STDLIB_DIR = Path(__file__).resolve().parent.parent / "stdlib"
@@ -21,21 +21,21 @@ def stdlib_modules() -> list[str]:
 
 @dataclass
 class TemplateRef:
-    template: ast.Template
+    template: nodes.Template
     module: str  # path of the file that defines it
 
 
 @dataclass
 class LoadedModel:
-    root: ast.Module
+    root: nodes.Module
     templates: dict[str, TemplateRef] = field(default_factory=dict)
-    modules: dict[str, ast.Module] = field(default_factory=dict)  # resolved path -> syntax tree
+    modules: dict[str, nodes.Module] = field(default_factory=dict)  # resolved path -> syntax tree
 
 
-_PARSED: dict[tuple[str, str], tuple[str, ast.Module]] = {}
+_PARSED: dict[tuple[str, str], tuple[str, nodes.Module]] = {}
 
 
-def _parse_cached(path: Path, key: str) -> ast.Module:
+def _parse_cached(path: Path, key: str) -> nodes.Module:
     """Files are parsed once per process for the same text (the stdlib, in tests and editors)."""
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -54,10 +54,10 @@ def _parse_cached(path: Path, key: str) -> ast.Module:
 class _Loader:
     def __init__(self, bag: DiagnosticBag):
         self.bag = bag
-        self.modules: dict[str, ast.Module] = {}
+        self.modules: dict[str, nodes.Module] = {}
         self.failed: set[str] = set()
 
-    def load(self, path: Path, stack: tuple[str, ...]) -> ast.Module | None:
+    def load(self, path: Path, stack: tuple[str, ...]) -> nodes.Module | None:
         try:
             key = str(path.resolve())
         except (OSError, RuntimeError):
@@ -74,11 +74,11 @@ class _Loader:
             return None
         self.modules[key] = mod
         for it in mod.items:
-            if isinstance(it, ast.Import):
+            if isinstance(it, nodes.Import):
                 self._import(it, Path(key), stack + (key,))
         return mod
 
-    def resolve(self, imp: ast.Import, importer: Path) -> Path | None:
+    def resolve(self, imp: nodes.Import, importer: Path) -> Path | None:
         if imp.module is not None:
             p = STDLIB_DIR / f"{imp.module}.net"
             if not p.is_file():
@@ -94,7 +94,7 @@ class _Loader:
             return None
         return p.resolve()
 
-    def _import(self, imp: ast.Import, importer: Path, stack: tuple[str, ...]) -> None:
+    def _import(self, imp: nodes.Import, importer: Path, stack: tuple[str, ...]) -> None:
         target = self.resolve(imp, importer)
         if target is None:
             return
@@ -106,8 +106,8 @@ class _Loader:
         self.load(target, stack)
 
 
-def _own_templates(mod: ast.Module) -> list[ast.Template]:
-    return [it for it in mod.items if isinstance(it, ast.Template)]
+def _own_templates(mod: nodes.Module) -> list[nodes.Template]:
+    return [it for it in mod.items if isinstance(it, nodes.Template)]
 
 
 def load(path: str | Path, bag: DiagnosticBag) -> LoadedModel | None:
@@ -119,9 +119,9 @@ def load(path: str | Path, bag: DiagnosticBag) -> LoadedModel | None:
         return None
     model = LoadedModel(root, modules=loader.modules)
     # the root's templates, then those of its direct imports (a name defined twice is an error)
-    sources: list[tuple[ast.Template, str]] = [(t, root.path) for t in _own_templates(root)]
+    sources: list[tuple[nodes.Template, str]] = [(t, root.path) for t in _own_templates(root)]
     for it in root.items:
-        if isinstance(it, ast.Import):
+        if isinstance(it, nodes.Import):
             target = _resolve_quiet(it, Path(root.path))
             if target is not None and str(target) in loader.modules:
                 sources += [(t, str(target)) for t in _own_templates(loader.modules[str(target)])]
@@ -137,7 +137,7 @@ def load(path: str | Path, bag: DiagnosticBag) -> LoadedModel | None:
     return model
 
 
-def _resolve_quiet(imp: ast.Import, importer: Path) -> Path | None:
+def _resolve_quiet(imp: nodes.Import, importer: Path) -> Path | None:
     if imp.module is not None:
         p = STDLIB_DIR / f"{imp.module}.net"
     else:

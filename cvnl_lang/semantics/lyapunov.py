@@ -9,13 +9,13 @@ from fractions import Fraction
 from pathlib import Path
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.syntax.unparse import expr as expr_text
 from cvnl_lang.semantics import settings as S
 from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, evaluate
 from cvnl_lang.semantics.polynomial import NotPolynomial, expand
 from cvnl_lang.semantics.values import fraction_text, value_text
-from cvnl_lang.semantics.weights import weight_shapes_problem, weight_values_problem
+from cvnl_lang.semantics.weight_checks import weight_shapes_problem, weight_values_problem
 
 KINDS = ("quadratic", "neural", "polynomial", "weights", "sos")
 ACTIVATIONS = ("tanh", "sigmoid")
@@ -33,7 +33,7 @@ TRAINING_INTS = {"collocation": 1, "data": 0, "epochs": 1, "batch": 1, "seed": 0
 TRAINING_NUMBERS = ("lr", "horizon", "data_weight")
 
 
-def lower_lyapunov(spec: ast.Lyapunov, scope: Scope, subsystems: dict[str, ir.SubsystemIR],
+def lower_lyapunov(spec: nodes.Lyapunov, scope: Scope, subsystems: dict[str, ir.SubsystemIR],
                    model_dir: Path) -> list[ir.LyapunovIR]:
     if spec.kind not in KINDS:
         raise scope.error("E310", f"unknown Lyapunov kind `{spec.kind}`", spec.span,
@@ -58,7 +58,7 @@ def _quadratic(spec, scope, subs, model_dir):
     q = es.get("Q")
     if q is None:   # P_i is then chosen for the network (compiler/passes/network_p.py)
         return [ir.LyapunovIR("quadratic", tuple(s.name for s in subs), {}, spec.span)]
-    if isinstance(q.value, ast.Name) and q.value.id == "identity":
+    if isinstance(q.value, nodes.Name) and q.value.id == "identity":
         return [ir.LyapunovIR("quadratic", tuple(s.name for s in subs), {"Q": "identity"}, spec.span)]
     rows = S.matrix(q, scope)
     n = len(rows)
@@ -105,7 +105,7 @@ def _neural(spec, scope, subs, model_dir):
         if "alpha" in zs:
             alpha = S.number(zs["alpha"], scope, positive=True)
         if "psi" in zs:
-            psi = expr_text(zs["psi"].value) if not isinstance(zs["psi"].value, ast.String) else "?"
+            psi = expr_text(zs["psi"].value) if not isinstance(zs["psi"].value, nodes.String) else "?"
             if psi not in PSI_FORMS:
                 raise scope.error("E305", f"unsupported Zubov psi `{psi}`", zs["psi"].value.span,
                                   hint="psi = alpha * (1 + W) * norm2(x)  or  psi = alpha * norm2(x)")
@@ -136,7 +136,7 @@ def _polynomial(spec, scope, subs, model_dir):
     for s in subs:
         sc = scope.child(states={st: s.name for st in s.state_names})
         v = evaluate(ve, sc)
-        if isinstance(v, ast.String) or not hasattr(v, "expr"):
+        if isinstance(v, nodes.String) or not hasattr(v, "expr"):
             raise scope.error("E308", "V must be a polynomial expression", ve.span)
         try:
             poly = expand(v.expr, [ir.Var(s.name, st) for st in s.state_names])
@@ -199,7 +199,7 @@ def _sos(spec, scope, subs, model_dir):
     for k, e in es.items():
         try:
             if k in ("degree", "multiplier_degree"):
-                if not isinstance(e, ast.SettingValue):
+                if not isinstance(e, nodes.SettingValue):
                     raise scope.error("E305", f"`{k}` must be an integer", e.span)
                 n = S.integer(e, scope, minimum=1)
                 if k == "degree" and n % 2:

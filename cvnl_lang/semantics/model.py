@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import DiagnosticBag, Span
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import (EvalError, Scope, define_param, evaluate, require_const,
                                              resolve_lvalue)
 from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
@@ -48,9 +48,9 @@ class _BodyWalker:
                 continue
 
     def stmt(self, s, scope: Scope) -> None:
-        if isinstance(s, ast.Param):
+        if isinstance(s, nodes.Param):
             define_param(s, scope)
-        elif isinstance(s, ast.For):
+        elif isinstance(s, nodes.For):
             for b in loop_bindings(s, scope):
                 self.run(s.body, bind_loop(scope, b, s.span))
         else:
@@ -65,19 +65,19 @@ class _SubsystemBuilder(_BodyWalker):
         self.scope = scope
         self.states: list[ir.StateIR] = []
         self.state_spans: dict[str, Span | None] = {}
-        self.ders: list[tuple[str, ast.Der, Scope]] = []
+        self.ders: list[tuple[str, nodes.Der, Scope]] = []
         self.owner_span = owner_span
 
     def own_stmt(self, s, scope: Scope) -> None:
-        if isinstance(s, ast.StateDecl):
+        if isinstance(s, nodes.StateDecl):
             self.state(s, scope)
-        elif isinstance(s, ast.Der):
+        elif isinstance(s, nodes.Der):
             name = resolve_lvalue(s.target, scope)
             self.ders.append((name, s, scope))
         else:
             raise scope.error("E209", "this statement is not allowed in a subsystem", s.span)
 
-    def state(self, s: ast.StateDecl, scope: Scope) -> None:
+    def state(self, s: nodes.StateDecl, scope: Scope) -> None:
         name = resolve_lvalue(s.target, scope)
         if name in self.state_spans:
             raise scope.error("E102", f"state `{name}` is declared twice", s.target.span,
@@ -161,7 +161,7 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
         self.sub_spans: dict[str, Span | None] = {}
         self.pending_couplings: list[Deferred] = []
 
-    def build(self, net: ast.Network) -> Built:
+    def build(self, net: nodes.Network) -> Built:
         scope = Scope(self.bag)
         self.run(net.body, scope)
         self.built.scope = scope
@@ -174,13 +174,13 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
         return self.built
 
     def own_stmt(self, s, scope: Scope) -> None:
-        if isinstance(s, (ast.SubsystemInst, ast.SubsystemInline)):
+        if isinstance(s, (nodes.SubsystemInst, nodes.SubsystemInline)):
             self.subsystem(s, scope)
-        elif isinstance(s, (ast.CouplingInst, ast.CouplingInline)):
+        elif isinstance(s, (nodes.CouplingInst, nodes.CouplingInline)):
             self.pending_couplings.append(Deferred(s, scope.child()))
-        elif isinstance(s, ast.Lyapunov):
+        elif isinstance(s, nodes.Lyapunov):
             self.built.lyapunov.append(Deferred(s, scope.child()))
-        elif isinstance(s, ast.Verify):
+        elif isinstance(s, nodes.Verify):
             self.built.verify.append(Deferred(s, scope.child()))
         else:
             raise scope.error("E209", "this statement is not allowed in a network", s.span)
@@ -196,7 +196,7 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
     def subsystem(self, s, scope: Scope) -> None:
         name = resolve_lvalue(s.target, scope)
         self._declare(name, s.target.span, scope)
-        if isinstance(s, ast.SubsystemInline):
+        if isinstance(s, nodes.SubsystemInline):
             b = _SubsystemBuilder(name, scope, s.span, self.built.eq_spans)
             inner = scope.child()
             b.run(s.body, inner)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from cvnl_lang.compiler import ir
 from cvnl_lang.diagnostics import Span
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics import settings as S
 from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, _suggest
 
@@ -29,9 +29,9 @@ def _int_or_text(t: str):
 
 
 def _step_text(v, scope: Scope) -> tuple[str, Span | None]:
-    if isinstance(v, ast.Name) and v.id == "local":
+    if isinstance(v, nodes.Name) and v.id == "local":
         return "local", v.span
-    if isinstance(v, ast.Call) and v.fn == "reach" and len(v.args) == 1 and isinstance(v.args[0], ast.Name):
+    if isinstance(v, nodes.Call) and v.fn == "reach" and len(v.args) == 1 and isinstance(v.args[0], nodes.Name):
         kind = v.args[0].id
         if kind not in REACH_KINDS:
             raise scope.error("E306", f"unknown reach kind `{kind}`", v.args[0].span,
@@ -41,7 +41,7 @@ def _step_text(v, scope: Scope) -> tuple[str, Span | None]:
                       hint="steps: local, reach(quadratic), reach(neural), reach(polynomial), reach(sos)")
 
 
-def lower_verify(spec: ast.Verify | None, scope: Scope, ir_subsystems: list[str],
+def lower_verify(spec: nodes.Verify | None, scope: Scope, ir_subsystems: list[str],
                  lyapunov: list[ir.LyapunovIR], model_dir: Path) -> ir.StrategyIR:
     kinds_for = {n: {ly.kind for ly in lyapunov if n in ly.subsystems} for n in ir_subsystems}
     if spec is None:
@@ -67,7 +67,7 @@ def lower_verify(spec: ast.Verify | None, scope: Scope, ir_subsystems: list[str]
         delta = attempt(lambda: S.number(es["delta"], scope, positive=True)) or delta
     if "steps" in es:
         v = es["steps"].value
-        if not isinstance(v, ast.ListLiteral):
+        if not isinstance(v, nodes.ListLiteral):
             scope.error("E306", "`steps` must be a list, e.g. [local, reach(quadratic)]", v.span)
         else:
             for item in v.items:
@@ -97,10 +97,10 @@ def lower_verify(spec: ast.Verify | None, scope: Scope, ir_subsystems: list[str]
     return ir.StrategyIR(solver, margin, delta, tuple(step_names), options, levels, spec.span)
 
 
-def _entries(block: ast.Settings, scope: Scope) -> dict:
+def _entries(block: nodes.Settings, scope: Scope) -> dict:
     out = {}
     for e in block.entries:
-        key = e.key if isinstance(e, ast.SettingValue) else e.key.name
+        key = e.key if isinstance(e, nodes.SettingValue) else e.key.name
         if key in out:
             scope.error("E102", f"`{key}` is set twice in verify", e.span)
             continue
@@ -109,7 +109,7 @@ def _entries(block: ast.Settings, scope: Scope) -> dict:
                         hint=_suggest(key, KEYS) or f"known settings: {', '.join(sorted(KEYS))}")
             continue
         want = KEYS[key]
-        if want != "any" and (want == "block") != isinstance(e, ast.SettingBlock):
+        if want != "any" and (want == "block") != isinstance(e, nodes.SettingBlock):
             form = f"`{key} {{ ... }}`" if want == "block" else f"`{key} = ...`"
             scope.error("E305", f"`{key}` in verify is written {form}", e.span)
             continue
@@ -149,7 +149,7 @@ def check_prerequisites(steps, kinds_for: dict[str, set[str]], fixed_levels: boo
 
 # ---------------------------------------------------------------- levels
 def _levels(e, scope: Scope, names: list[str], kinds_for, model_dir: Path) -> dict:
-    if isinstance(e, ast.SettingValue):
+    if isinstance(e, nodes.SettingValue):
         rel = S.string(e, scope)
         path = (model_dir / rel)
         try:
@@ -165,16 +165,16 @@ def _levels(e, scope: Scope, names: list[str], kinds_for, model_dir: Path) -> di
         return out
     data = {}
     for sub in e.block.entries:
-        if not isinstance(sub, ast.SettingBlock):
+        if not isinstance(sub, nodes.SettingBlock):
             raise scope.error("E307", "levels { S[1] { quadratic { local = ...; roa = [...] } } }", sub.span)
         n = resolve_lvalue(sub.key, scope)
         per_kind = {}
         for k in sub.block.entries:
-            if not isinstance(k, ast.SettingBlock):
+            if not isinstance(k, nodes.SettingBlock):
                 raise scope.error("E307", "levels of a subsystem are given per kind: quadratic { ... }", k.span)
             vals = {}
             for v in k.block.entries:
-                if not isinstance(v, ast.SettingValue):
+                if not isinstance(v, nodes.SettingValue):
                     raise scope.error("E307", "expected `local = ...` or `roa = [...]`", v.span)
                 vals[v.key] = S.generic_value(v.value, scope)
             per_kind[k.key.name] = vals

@@ -8,7 +8,7 @@ end of that statement's line. ``parse(format_module(m)) == m`` and formatting is
 """
 from __future__ import annotations
 
-from cvnl_lang.syntax import ast
+from cvnl_lang.syntax import nodes
 
 INDENT = "  "
 MAX_WIDTH = 100
@@ -18,13 +18,13 @@ _NEG, _POW, _POSTFIX, _ATOM = 3, 4, 5, 6
 
 
 def _prec(e) -> int:
-    if isinstance(e, ast.Binary):
+    if isinstance(e, nodes.Binary):
         return _PREC[e.op]
-    if isinstance(e, ast.Neg):
+    if isinstance(e, nodes.Neg):
         return _NEG
-    if isinstance(e, ast.Power):
+    if isinstance(e, nodes.Power):
         return _POW
-    if isinstance(e, (ast.Index, ast.Member)):
+    if isinstance(e, (nodes.Index, nodes.Member)):
         return _POSTFIX
     return _ATOM
 
@@ -35,44 +35,44 @@ def _wrap(e, min_prec: int) -> str:
 
 
 def expr(e) -> str:
-    if isinstance(e, ast.Number):
+    if isinstance(e, nodes.Number):
         return e.text
-    if isinstance(e, ast.Name):
+    if isinstance(e, nodes.Name):
         return e.id
-    if isinstance(e, ast.String):
+    if isinstance(e, nodes.String):
         return f'"{e.text}"'
-    if isinstance(e, ast.Binary):
+    if isinstance(e, nodes.Binary):
         p = _PREC[e.op]
         # a flat chain is printed in one loop, not one recursion per operator; left-associative:
         # a right operand needs parentheses at equal precedence
-        first, links = ast.chain(e)
+        first, links = nodes.chain(e)
         return _wrap(first, p) + "".join(f" {link.op} {_wrap(link.right, p + 1)}" for link in links)
-    if isinstance(e, ast.Neg):
+    if isinstance(e, nodes.Neg):
         return "-" + _wrap(e.arg, _NEG)
-    if isinstance(e, ast.Power):
+    if isinstance(e, nodes.Power):
         return f"{_wrap(e.base, _POSTFIX)}^{_wrap(e.exponent, _NEG)}"
-    if isinstance(e, ast.Index):
+    if isinstance(e, nodes.Index):
         return f"{_wrap(e.base, _POSTFIX)}[{expr(e.index)}]"
-    if isinstance(e, ast.Member):
+    if isinstance(e, nodes.Member):
         return f"{_wrap(e.base, _POSTFIX)}.{e.name}"
-    if isinstance(e, ast.Call):
+    if isinstance(e, nodes.Call):
         return f"{e.fn}({', '.join(expr(a) for a in e.args)})"
-    if isinstance(e, ast.SumOver):
+    if isinstance(e, nodes.SumOver):
         return f"sum({e.var} in {expr(e.lo)}..{expr(e.hi)}: {expr(e.body)})"
-    if isinstance(e, ast.ListLiteral):
+    if isinstance(e, nodes.ListLiteral):
         return "[" + ", ".join(expr(a) for a in e.items) + "]"
     raise TypeError(f"not an expression node: {e!r}")
 
 
-def lvalue(lv: ast.LValue) -> str:
+def lvalue(lv: nodes.LValue) -> str:
     return lv.name + "".join(f"[{expr(i)}]" for i in lv.indices)
 
 
 def _value_lines(prefix: str, value) -> list[str]:
     """`prefix + value`; a long list of lists (a matrix) is broken one row per line."""
     one = prefix + expr(value)
-    if (len(one) <= MAX_WIDTH or not isinstance(value, ast.ListLiteral) or len(value.items) < 2
-            or not all(isinstance(r, ast.ListLiteral) for r in value.items)):
+    if (len(one) <= MAX_WIDTH or not isinstance(value, nodes.ListLiteral) or len(value.items) < 2
+            or not all(isinstance(r, nodes.ListLiteral) for r in value.items)):
         return [one]
     pad = " " * (len(prefix) + 1)
     cells = [[expr(c) for c in r.items] for r in value.items]
@@ -91,17 +91,17 @@ def _args(args) -> str:
     return ", ".join((f"{a.name} = {expr(a.value)}" if a.name else expr(a.value)) for a in args)
 
 
-def _loop_head(f: ast.For) -> str:
+def _loop_head(f: nodes.For) -> str:
     names = f.vars[0] if len(f.vars) == 1 else "(" + ", ".join(f.vars) + ")"
-    if isinstance(f.source, ast.RangeSource):
+    if isinstance(f.source, nodes.RangeSource):
         src = f"{expr(f.source.lo)}..{expr(f.source.hi)}"
     else:
         src = expr(f.source.expr)
     return f"for {names} in {src}"
 
 
-def _settings_inline(s: ast.Settings) -> str | None:
-    if not all(isinstance(e, ast.SettingValue) for e in s.entries):
+def _settings_inline(s: nodes.Settings) -> str | None:
+    if not all(isinstance(e, nodes.SettingValue) for e in s.entries):
         return None
     if not s.entries:
         return "{ }"
@@ -109,7 +109,7 @@ def _settings_inline(s: ast.Settings) -> str | None:
 
 
 class _Printer:
-    def __init__(self, module: ast.Module):
+    def __init__(self, module: nodes.Module):
         self.lines: list[str] = []
         self.pending = sorted(module.comments, key=lambda c: (c.line, c.col))
         self.blank_lines = module.blank_lines if hasattr(module, "blank_lines") else frozenset()
@@ -180,23 +180,23 @@ class _Printer:
     # -- statements
     def one_line(self, s) -> str | None:
         """The single-line text of a statement, or None if it needs a block."""
-        if isinstance(s, ast.StateDecl):
+        if isinstance(s, nodes.StateDecl):
             return f"state {lvalue(s.target)} in [{expr(s.lo)}, {expr(s.hi)}]"
-        if isinstance(s, ast.Der):
+        if isinstance(s, nodes.Der):
             return f"der {lvalue(s.target)} {s.op} {expr(s.expr)}"
-        if isinstance(s, ast.Param):
+        if isinstance(s, nodes.Param):
             return f"param {s.name} = {expr(s.value)}"
-        if isinstance(s, ast.SubsystemInst):
+        if isinstance(s, nodes.SubsystemInst):
             return f"subsystem {lvalue(s.target)} = {s.template}({_args(s.args)})"
-        if isinstance(s, ast.CouplingInst):
+        if isinstance(s, nodes.CouplingInst):
             return f"coupling {lvalue(s.target)} <- {lvalue(s.source)} = {s.template}({_args(s.args)})"
-        if isinstance(s, ast.CouplingInline) and len(s.body) == 1:
+        if isinstance(s, nodes.CouplingInline) and len(s.body) == 1:
             return f"coupling {lvalue(s.target)} <- {lvalue(s.source)}: {self.one_line(s.body[0])}"
-        if isinstance(s, ast.For) and len(s.body) == 1:
+        if isinstance(s, nodes.For) and len(s.body) == 1:
             inner = self.one_line(s.body[0])
             if inner is not None:
                 return f"{_loop_head(s)}: {inner}"
-        if isinstance(s, (ast.Lyapunov, ast.Verify)):
+        if isinstance(s, (nodes.Lyapunov, nodes.Verify)):
             inline = _settings_inline(s.settings)
             if inline is not None:
                 return f"{self._settings_head(s)} {inline}"
@@ -204,7 +204,7 @@ class _Printer:
 
     @staticmethod
     def _settings_head(s) -> str:
-        if isinstance(s, ast.Verify):
+        if isinstance(s, nodes.Verify):
             return "verify"
         head = f"lyapunov {s.kind}"
         if s.targets:
@@ -214,38 +214,38 @@ class _Printer:
     def stmt(self, s, depth: int) -> None:
         text = self.one_line(s)
         if text is not None and (len(INDENT * depth + text) <= MAX_WIDTH or not self._has_block_form(s)):
-            if isinstance(s, ast.Param):
+            if isinstance(s, nodes.Param):
                 self.emit_many(depth, _value_lines(f"param {s.name} = ", s.value), s.span)
             else:
                 self.emit(depth, text, s.span)
             return
-        if isinstance(s, ast.For):
+        if isinstance(s, nodes.For):
             self.open_block(depth, _loop_head(s), s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
-        elif isinstance(s, ast.CouplingInline):
+        elif isinstance(s, nodes.CouplingInline):
             self.open_block(depth, f"coupling {lvalue(s.target)} <- {lvalue(s.source)}", s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
-        elif isinstance(s, ast.SubsystemInline):
+        elif isinstance(s, nodes.SubsystemInline):
             self.open_block(depth, f"subsystem {lvalue(s.target)}", s.span, s.body)
             self.block(s.body, depth + 1, None)
             self.close_block(depth, s.span)
-        elif isinstance(s, (ast.Lyapunov, ast.Verify)):
+        elif isinstance(s, (nodes.Lyapunov, nodes.Verify)):
             self.settings(self._settings_head(s), s.settings, depth)
         else:
             raise TypeError(f"cannot format {s!r}")
 
     @staticmethod
     def _has_block_form(s) -> bool:
-        return isinstance(s, (ast.For, ast.CouplingInline, ast.Lyapunov, ast.Verify))
+        return isinstance(s, (nodes.For, nodes.CouplingInline, nodes.Lyapunov, nodes.Verify))
 
-    def settings(self, head: str, st: ast.Settings, depth: int) -> None:
+    def settings(self, head: str, st: nodes.Settings, depth: int) -> None:
         self.open_block(depth, head, st.span, st.entries)
         prev_end = None
         for e in st.entries:
             self._stmt_start(e, depth + 1, prev_end)
-            if isinstance(e, ast.SettingValue):
+            if isinstance(e, nodes.SettingValue):
                 self.emit_many(depth + 1, _value_lines(f"{e.key} = ", e.value), e.span)
             else:
                 inline = _settings_inline(e.block)
@@ -259,9 +259,9 @@ class _Printer:
 
     # -- top level
     def item(self, it) -> None:
-        if isinstance(it, ast.Import):
+        if isinstance(it, nodes.Import):
             self.emit(0, f"import {it.module}" if it.module is not None else f'import "{it.path}"', it.span)
-        elif isinstance(it, ast.Template):
+        elif isinstance(it, nodes.Template):
             kw = "coupling template" if it.is_coupling else "template"
             params = ", ".join(
                 (f"state {p.name}" if p.is_state else p.name + (f" = {expr(p.default)}" if p.default is not None else ""))
@@ -269,17 +269,17 @@ class _Printer:
             self.open_block(0, f"{kw} {it.name}({params})", it.span, it.body)
             self.block(it.body, 1, None)
             self.close_block(0, it.span)
-        elif isinstance(it, ast.Network):
+        elif isinstance(it, nodes.Network):
             self.open_block(0, f"network {it.name}", it.span, it.body)
             self.block(it.body, 1, None)
             self.close_block(0, it.span)
         else:
             raise TypeError(f"cannot format {it!r}")
 
-    def module(self, m: ast.Module) -> str:
+    def module(self, m: nodes.Module) -> str:
         prev = None
         for it in m.items:
-            if prev is not None and not (isinstance(prev, ast.Import) and isinstance(it, ast.Import)):
+            if prev is not None and not (isinstance(prev, nodes.Import) and isinstance(it, nodes.Import)):
                 self.lines.append("")
             elif prev is not None and it.span and prev.span and any(
                     prev.span.end_line < ln < it.span.line for ln in self.blank_lines):
@@ -295,5 +295,5 @@ class _Printer:
         return "\n".join(self.lines).rstrip("\n") + "\n" if self.lines else ""
 
 
-def format_module(m: ast.Module) -> str:
+def format_module(m: nodes.Module) -> str:
     return _Printer(m).module(m)

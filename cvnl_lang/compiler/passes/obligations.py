@@ -20,6 +20,8 @@ from typing import Mapping
 
 import sympy as sp
 
+from cvnl_lang import functions as function_table
+
 from cvnl_lang.compiler.ir import SystemIR
 from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.compiler.passes.candidates import Candidate, evaluate_candidate
@@ -55,10 +57,9 @@ def _vars_and_box(ir: SystemIR, subs) -> tuple[tuple[sp.Symbol, ...], dict]:
     return tuple(variables), box
 
 
-_FN_NAMES = {"Abs": "abs"}
-
-
-def _needs(exprs, functions) -> frozenset[str]:
+def needs_of(exprs, functions) -> frozenset[str]:
+    """The function symbols an obligation applies (``Obligation.needs``): elementary functions by
+    name, a network by its activation, and ``sqrt``/``pow`` for non-integer powers."""
     out: set[str] = set()
     for e in exprs:
         for f in sp.sympify(e).atoms(sp.Function):
@@ -66,17 +67,23 @@ def _needs(exprs, functions) -> frozenset[str]:
                 nf = functions.get(f.func.__name__)
                 if nf is not None:
                     out.add(nf.activation)
-            else:
-                name = type(f).__name__
-                out.add(_FN_NAMES.get(name, name))
+            else:  # a table function by its table name (Abs -> abs); anything else by its class name
+                out.add(function_table.needs_name(type(f)) or type(f).__name__)
         for p in sp.sympify(e).atoms(sp.Pow):
             if not p.exp.is_Integer:
                 out.add("sqrt" if p.exp == sp.Rational(1, 2) else "pow")
     return frozenset(out)
 
 
-def _sum_squares(m: sp.Matrix) -> sp.Expr:
-    return sp.Add(*[sp.expand(v) ** 2 for v in m if sp.expand(v) != 0])
+def local_frobenius_goal(sd) -> sp.Expr:
+    """||P_i Dg_i(x)||_F^2: Step 1's remainder norm, and the isolated local level's."""
+    return sp.Add(*[e ** 2 for e in sd.P * sd.Dg])
+
+
+def coupling_frobenius_goal(sd_target, cd) -> sp.Expr:
+    """||P_i DG_ij(x_i, x_j)||_F^2, expanded so that it splits into a target and a source part
+    where it can (``relax.split_separable``)."""
+    return sp.expand(sp.Add(*[e ** 2 for e in sd_target.P * cd.DG]))
 
 
 def _span_sub(ir: SystemIR, name: str):
@@ -107,7 +114,7 @@ def _make(ir, id_, kind, subs, region, goal, bound, origin, functions=None, extr
     exprs = [goal] + [c.expr for c in region] + list(extra)
     return Obligation(id=id_, kind=kind, variables=variables, box=box, region=tuple(region), goal=goal,
                       bound=None if bound is None else Fraction(bound), origin=origin, functions=functions,
-                      needs=_needs(exprs, functions), meta=_meta(ir, subs, **meta))
+                      needs=needs_of(exprs, functions), meta=_meta(ir, subs, **meta))
 
 
 def _quad_V(der, sub: str) -> sp.Expr:
@@ -118,7 +125,7 @@ def _quad_V(der, sub: str) -> sp.Expr:
 def local(ir: SystemIR, der, sub: str, c, r=None, margin=None) -> Obligation:
     """ineq1: ||P_i Dg_i(x)||_F^2 <= r^2 on P_i(c) ∩ box.  id ``local.<S>``."""
     sd = der.subsystems[sub]
-    goal = _sum_squares(sd.P * sd.Dg)
+    goal = local_frobenius_goal(sd)
     c = exact(c)
     bound = None if r is None else exact(r) ** 2
     return _make(ir, f"local.{sub}", "local", [sub], [Constraint(_quad_V(der, sub), None, c)], goal, bound,
@@ -135,7 +142,7 @@ def local_isolated(ir: SystemIR, der, sub: str, c, margin) -> Obligation:
     half = (lam - exact(margin)) / 2
     if half <= 0:
         raise ValueError(f"margin {margin} is not below lambda_min(Q) of {sub}")
-    goal = _sum_squares(sd.P * sd.Dg)
+    goal = local_frobenius_goal(sd)
     c = exact(c)
     return _make(ir, f"local.{sub}", "local", [sub], [Constraint(_quad_V(der, sub), None, c)], goal, half ** 2,
                  _span_sub(ir, sub), level=c, margin=exact(margin), lam_min_Q_lo=lam, form="isolated")
@@ -145,7 +152,7 @@ def local_gain(ir: SystemIR, der, target: str, source: str, ci, cj, r=None) -> O
     """ineq2: ||P_i DG_ij(x_i, x_j)||_F^2 <= r^2 on P_i(c_i) × P_j(c_j) (∩ boxes).  id ``local_gain.<T>.<S>``."""
     sd = der.subsystems[target]
     cd = der.couplings[(target, source)]
-    goal = _sum_squares(sd.P * cd.DG)
+    goal = coupling_frobenius_goal(sd, cd)
     ci, cj = exact(ci), exact(cj)
     region = [Constraint(_quad_V(der, target), None, ci), Constraint(_quad_V(der, source), None, cj)]
     return _make(ir, f"local_gain.{target}.{source}", "local_gain", [target, source], region, goal,
@@ -228,7 +235,7 @@ def _witness_point(ir: SystemIR, cand: Candidate, c: Fraction, grid: int = 41) -
     axes = [np.linspace(float(Fraction(s.lo)), float(Fraction(s.hi)), grid) for s in states]
     axes = [np.concatenate([[0.0], a]) if float(Fraction(s.lo)) <= 0 <= float(Fraction(s.hi)) else a
             for a, s in zip(axes, states)]
-    if cand.kind == "neural":  # all grid points in one batch (point by point took 0.15 s per witness)
+    if cand.kind == "neural":  # all grid points in one batch: one network pass instead of one per point
         from cvnl_lang.compiler.passes.candidates import mlp_forward
         short = [np.array([round(float(v), 6) for v in a]) for a in axes]  # the points' short decimals
         X = np.stack([m.ravel() for m in np.meshgrid(*short, indexing="ij")], axis=1)  # product order
@@ -307,15 +314,16 @@ def reach_direct(ir: SystemIR, der, cand_i: Candidate, cands_j: Mapping[str, Can
     """ineq3: ∇V_i·(f_i + Σ_j G_ij) <= -eps for c_i <= V_i <= v_i and every x_j in V_j(v_j) (∩ boxes)."""
     sub = cand_i.subsystem
     ci, vi = exact(ci), exact(vi)
-    sources = sorted(cands_j, key=lambda s: [x.name for x in ir.subsystems].index(s))
-    total = _field(der, sub)
+    sources = [s for (t, s) in der.couplings if t == sub and s in cands_j]
+    # ∇V_i·f_i + Σ_j ∇V_i·G_ij term by term: the expression the reach queries decide (queries.reach_violation)
+    total = cand_i.lie_derivative(_field(der, sub))
     for j in sources:
-        total = total + _coupling_field(der, sub, j)
+        total = total + cand_i.lie_derivative(_coupling_field(der, sub, j))
     region = [Constraint(cand_i.V, ci, vi)] + [Constraint(cands_j[j].V, None, exact(vjs[j])) for j in sources]
     fns = dict(cand_i.functions)
     for j in sources:
         fns.update(cands_j[j].functions)
-    return _make(ir, f"reach_direct.{sub}", "reach_direct", [sub] + sources, region, cand_i.lie_derivative(total),
+    return _make(ir, f"reach_direct.{sub}", "reach_direct", [sub] + sources, region, total,
                  None if eps is None else -exact(eps), _span_lyap(ir, sub, cand_i.kind), fns,
                  candidate=cand_i.kind, levels={sub: [str(ci), str(vi)], **{j: str(exact(vjs[j])) for j in sources}},
                  eps=None if eps is None else exact(eps))

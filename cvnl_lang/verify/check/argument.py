@@ -106,7 +106,7 @@ class Argument:
         _need(step.get("gain_form", "paper") == "paper", name, f"unknown gain form {step.get('gain_form')!r}")
         bounds = {}
         for n in names:
-            sub, q = m.subsystems[n], self.quad(n)
+            q = self.quad(n)
             self.ellipsoid_inside(n, c[n], name)
             _need(0 < p[n] <= c[n], name, f"p of {n} is not in (0, c]")
             b = (step.get("bounds") or {}).get(n) or {}

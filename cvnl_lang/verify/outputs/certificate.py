@@ -46,6 +46,9 @@ def candidate_json(cand) -> dict:
 
 def entry_json(e, serialize) -> dict:
     d = e.to_json(with_leaves=True)
+    if e.obligation is not None:  # the content digest: links the answer to its smt/manifest.json row
+        from cvnl_lang.verify.answers.entry import obligation_key
+        d["key"] = obligation_key(e.obligation)
     if serialize is not None and e.obligation is not None:
         try:
             d["obligation"] = serialize(e.obligation)
@@ -78,7 +81,7 @@ def step_json(step) -> dict:
     if ch is not None:
         d["iterations"] = [{k: _f(v) for k, v in lv.items()} for lv in ch.levels]
         d["gains"] = [{f"{t}.{s}": _f(g) for (t, s), g in gs.items()} for gs in ch.gains]
-        d["chain_mode"] = "fail_fast" if getattr(ch, "fail_fast", False) else "full"
+        d["chain_mode"] = "fail_fast" if ch.fail_fast else "full"
         d["source_boxes"] = [{n: {s.name: [_f(lo), _f(hi)] for s, (lo, hi) in box.items()} for n, box in bx.items()}
                              for bx in ch.boxes]
     if "factors" in det:
@@ -116,6 +119,12 @@ def rested_entries(outcome) -> list:
     return out
 
 
+def certificate_entries(outcome) -> list:
+    """The answers certificate.json lists: those the region rests on, or every answer when nothing
+    was certified (what was tried)."""
+    return rested_entries(outcome) if outcome.result == "certified" else outcome.ledger.entries
+
+
 def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> dict:
     try:
         from cvnl_lang.verify.arb import serialize_obligation
@@ -131,7 +140,7 @@ def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> 
             region[n]["area"] = areas[n]
     isolated = {kind: {n: {"inner": _f(lv.inner), "outer": _f(lv.outer), "ok": lv.ok, "notes": lv.notes}
                        for n, lv in per.items()} for kind, per in outcome.isolated.items()}
-    entries = rested_entries(outcome) if outcome.result == "certified" else outcome.ledger.entries
+    entries = certificate_entries(outcome)
     # every candidate the argument uses (Step 1 and 2 use the quadratic ones whatever the region's kind),
     # so that `cvnlc recheck` can compare each obligation's V with it
     used_kinds = ["quadratic"] + sorted({r["candidate"] for r in outcome.region.values()} - {"quadratic"})

@@ -14,11 +14,14 @@ from dataclasses import dataclass, field, replace
 from fractions import Fraction
 
 from cvnl_lang.verify.steps import chain as chain_mod
+from cvnl_lang.verify.steps.local import network_local
+from cvnl_lang.verify.steps.local_weighted import network_local_weighted
 from cvnl_lang.verify.steps.estimate import ChainEstimator, bisect_uniform
 from cvnl_lang.verify.answers.ledger import Ledger
+from cvnl_lang.verify.contract import Answer
 from cvnl_lang.verify.verifiers.numeric import NumericVerifier
 from cvnl_lang.verify.steps.isolated import IsolatedLevels, below, learned_isolated, quadratic_isolated
-from cvnl_lang.verify.steps.queries import box_of, query
+from cvnl_lang.compiler.passes import queries as Q
 from cvnl_lang.compiler.obligation import Constraint, Obligation
 from cvnl_lang.verify.answers.twins import canonical_key
 
@@ -28,9 +31,8 @@ ESTIMATE_MARGIN = Fraction(1, 50)
 # per-subsystem search (water-filling on robust estimates): the couplings may use at most
 # (1 - ROBUST) of a subsystem's own decrease; factors start no lower than BASE_FLOOR x the uniform
 # scale and rise by steps from RAISE_FIRST down to RAISE_LAST, within MAX_EVALUATIONS estimates
-# ROBUST 0.02 rather than 0.05: on Table I's six configurations the per-subsystem areas rose by
-# 1.0-1.7 on five (-0.5 on d4 3x10), pipeline times within 2 s; 0 (no margin) was worse on d3 2x30
-# (the certified chain needed a second iteration: 76.9 in 63 s against 77.8 in 57 s)
+# (a small margin: the grid estimates the search runs on undershoot true sups, and a chain planned
+# with no margin needs extra certified iterations; a large one leaves area unclaimed)
 ROBUST = 0.02
 # uniform search: after a certified scale, try this many grid steps above it
 UNIFORM_CLIMB = 1
@@ -50,8 +52,8 @@ class Context:
     margin: Fraction
     level_tol: float = 1e-4
     gain_tol: float = 1e-5
-    # source boxes bound coordinates (magnitudes ~1-5) to 1e-3: a looser box changes the coupling
-    # gains by ~1e-4 relative, and the sups cost a quarter less than at 1e-4
+    # source boxes bound coordinates (magnitudes ~1-5) to 1e-3: the coupling gains they feed move by
+    # ~1e-4 relative, below what the levels resolve, so a tighter tolerance buys nothing
     box_tol: float = 1e-3
 
     def origin(self, name):
@@ -113,7 +115,7 @@ def _twins_last(ctx, names: list[str], kinds: list[str]) -> list[str]:
         cands = [ctx.candidates[k][n] for k in kinds if n in ctx.candidates.get(k, {})]
         exprs = list(d.f) + [c.V for c in cands]
         functions = {name: fn for c in cands for name, fn in c.functions.items()}
-        sig = canonical_key(Obligation(f"subsystem.{n}", "box", tuple(d.symbols), box_of(ctx.ir, n, d.symbols),
+        sig = canonical_key(Obligation(f"subsystem.{n}", "box", tuple(d.symbols), Q.box_of(ctx.ir, n, d.symbols),
                                        tuple(Constraint(e) for e in exprs), 0, None,
                                        functions=functions))
         (later if sig is not None and sig in seen else first).append(n)
@@ -147,9 +149,8 @@ DEFAULT_LOCAL_GAINS = "both"
 
 def _local_fn(form: str):
     if form == "weighted":
-        from cvnl_lang.verify.steps.local_weighted import network_local_weighted
         return network_local_weighted
-    return chain_mod.network_local
+    return network_local
 
 
 def step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None = None, form: str | None = None) -> StepRecord:
@@ -342,16 +343,13 @@ def neural_targets(ctx, kind: str, quad_levels: dict[str, Fraction]) -> dict[str
     names = list(quad_levels)
     queries = []
     for n in names:
-        cand = ctx.candidates[kind][n]
-        syms = ctx.der.subsystems[n].symbols
-        queries.append(query(f"level.{kind}_in_step2.{n}", "neural_incl", syms, box_of(ctx.ir, n, syms),
-                             [Constraint(ctx.candidates["quadratic"][n].V, quad_levels[n], None)], -cand.V,
-                             cand.functions, ctx.origin(n), {"subsystem": n, "quadratic_level": quad_levels[n]}))
+        queries.append(Q.level(ctx.ir, ctx.candidates[kind][n], Q.outside(ctx.candidates["quadratic"][n].V, quad_levels[n]),
+                               f"{kind}_in_step2", "neural_incl", {"subsystem": n, "quadratic_level": quad_levels[n]}))
     out = {}
     for n, e in zip(names, ctx.ledger.sup_many(queries, ctx.level_tol)):
-        if e.answer == "EMPTY":
+        if e.answer == Answer.EMPTY:
             out[n] = Fraction(10 ** 9)
-        elif e.answer == "BOUNDED":
+        elif e.answer == Answer.BOUNDED:
             out[n] = below(-Fraction(e.bound))
         else:
             return None

@@ -1,33 +1,47 @@
-"""`cvnlc verify` as a function: load, derive, bind candidates, run the steps, write outputs."""
+"""`cvnlc verify` as a function: load, derive, bind candidates, run the steps; the outputs are
+written by ``verify.outputs.write``."""
 from __future__ import annotations
 
 import json
 import time
-from fractions import Fraction
+from dataclasses import dataclass
 from pathlib import Path
 
-from cvnl_lang.cli import EXIT_OK, EXIT_REFUTED, EXIT_UNKNOWN
+from cvnl_lang.compiler.load import load_ir
+from cvnl_lang.exit_codes import for_result
 
 
-def load_ir(path: Path):
-    path = Path(path)
-    if path.is_dir() and (path / "ir.json").exists():
-        from cvnl_lang.compiler.ir import SystemIR
-        return SystemIR.loads((path / "ir.json").read_text())
-    from cvnl_lang.semantics import load_model
-    return load_model(path)
+@dataclass
+class VerifyRun:
+    """A finished verification: the model, its derivation and candidates, and the strategy's outcome
+    (with the context its steps ran in, which the report reads)."""
+    ir: object
+    derivation: object
+    candidates: dict
+    outcome: object
+    total_area: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def context(self):
+        return self.outcome.context
+
+    @property
+    def result(self) -> str:
+        return self.outcome.result
+
+    @property
+    def exit_code(self) -> int:
+        return for_result(self.outcome.result)
 
 
 def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
-                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1, incremental=False) -> int:
+                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1, incremental=False) -> VerifyRun:
     """jobs: worker processes (None: the model's `jobs` option, else fallback_jobs).
     incremental: start from the levels of OUT/certificate.json (an earlier run of this network) and
     keep them where they still certify: with the answer cache, an edit re-decides only its dependents."""
     from cvnl_lang.compiler.passes.derive import derive
-    from cvnl_lang.report.area import area_table
-    from cvnl_lang.report.tables import build_report, write_report
-    from cvnl_lang.verify.outputs.certificate import build_certificate, write_certificate
-    from cvnl_lang.verify.run.engine import Context
+    from cvnl_lang.verify.outputs.write import write_run
     from cvnl_lang.verify.run.strategy import run_strategy
     from cvnl_lang.verify.run.candidates import build_candidates
     from cvnl_lang.verify.verifiers.builtin import verifier_for
@@ -65,29 +79,15 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
                                      ir.subsystems[0].span if ir.subsystems else None,
                                      hint="use the functions listed in LANGUAGE.md, or `--solver dreal`")]) from None
     finally:
-        close = getattr(verifier, "close", None)
-        if close is not None:
-            close()  # the worker pool lives for the steps only
-    eps = Fraction(ir.strategy.margin)
-    ctx = Context(ir, der, cands, outcome.ledger, eps=eps, margin=eps)
-    areas = {}
-    for n, r in outcome.region.items():
-        areas.update(area_table(ctx, r["candidate"], {n: r["level"]}))
-    cert = build_certificate(ir, cands, outcome, areas=areas)
-    if getattr(outcome, "linearisation", None) is not None:
-        cert["linearisation"] = outcome.linearisation  # the eigenvalue a refutation rests on, or the hint
-    write_certificate(out_dir, cert)
-    rep = build_report(ctx, outcome)
-    write_report(out_dir, rep)
-    if plots:
-        from cvnl_lang.report.plots import plot_all
-        plot_all(ctx, outcome, out_dir)
-    _emit_smt(ir, der, cands, outcome, out_dir, say)
-    say(f"result: {outcome.result}; total certified area {rep['final_total_area']:.2f}; "
-        f"{time.perf_counter() - t0:.1f} s; wrote {out_dir}/certificate.json, report.md, plots/, smt/")
+        verifier.close()  # the worker pool lives for the steps only
+    run = VerifyRun(ir, der, cands, outcome)
+    rep = write_run(run, out_dir, plots=plots, say=say)
+    run.total_area, run.wall_s = rep["final_total_area"], time.perf_counter() - t0
+    say(f"result: {outcome.result}; total certified area {run.total_area:.2f}; "
+        f"{run.wall_s:.1f} s; wrote {out_dir}/certificate.json, report.md, plots/, smt/")
     for note in outcome.notes:
         say(f"  note: {note}")
-    return {"certified": EXIT_OK, "refuted": EXIT_REFUTED}.get(outcome.result, EXIT_UNKNOWN)
+    return run
 
 
 class _progress:
@@ -119,41 +119,3 @@ class _progress:
         if self.status is not None:
             self.status.stop()
         return False
-
-
-def _write_run_files(ir, cands, outcome, out_dir: Path) -> None:
-    """ir.json, bounds.json and weights/<S>.npz: what `cvnlc emit-smt RUN_DIR` re-reads."""
-    import numpy as np
-
-    from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
-    from cvnl_lang.verify.outputs.bind import record_json
-
-    atomic_write_text(out_dir / "ir.json", ir.dumps())
-    atomic_write_text(out_dir / "bounds.json", json.dumps(record_json(outcome, ir.strategy.margin), indent=1) + "\n")
-    for n, cand in cands.get("neural", {}).items():
-        import io
-        nf = next(iter(cand.functions.values()))
-        buf = io.BytesIO()
-        np.savez(buf, **{f"{k}{i}": a for i, (W, b) in enumerate(nf.layers) for k, a in (("W", W), ("b", b))})
-        atomic_write_bytes(out_dir / "weights" / f"{n}.npz", buf.getvalue())
-
-
-def _emit_smt(ir, der, cands, outcome, out_dir, say) -> None:
-    """SMT-LIB files of the obligations the certificate rests on (paper forms at the final levels)."""
-    from cvnl_lang.compiler.backends.smtlib.levels import emit_for_run
-    from cvnl_lang.verify.outputs.bind import record_json
-
-    _write_run_files(ir, cands, outcome, Path(out_dir))
-    if outcome.result != "certified":
-        return
-    record = json.loads(json.dumps(record_json(outcome, ir.strategy.margin)))
-    # the record's learned-candidate stages ("neural_incl", "neural_k") hold whichever learned kind ran
-    learned = cands.get("neural") or cands.get("polynomial")
-    from cvnl_lang.compiler.backends.smtlib.printer import UnsupportedTerm
-    try:
-        paths = emit_for_run(ir, der, record, Path(out_dir) / "smt", neural=learned)
-    except (UnsupportedTerm, RecursionError) as e:
-        # the certificate stands on the built-in verifier's answers; only the files for external solvers are missing
-        say(f"  note: no SMT-LIB files: an obligation cannot be written in SMT-LIB ({type(e).__name__}: {e})")
-        return
-    say(f"  wrote {len(paths)} SMT-LIB files under {out_dir}/smt")

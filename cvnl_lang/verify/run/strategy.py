@@ -20,6 +20,7 @@ class Outcome:
     timings: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     linearisation: dict | None = None   # after a Step-1 failure: A_net's rightmost eigenvalue (stability/)
+    context: object = None              # the engine.Context the steps ran in (the report reads it)
 
 
 def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
@@ -70,7 +71,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     bad = [n for n in names if not iso["quadratic"][n].ok]
     if bad:
         notes.append("no isolated quadratic certificate for " + ", ".join(bad))
-        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx)
 
     region = {n: {"candidate": "quadratic", "level": None} for n in names}
     local = engine.step1(ctx, iso["quadratic"], previous.get("local"))
@@ -84,7 +85,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         timings["linearisation"] = diagnosis.wall_s
         notes += diagnosis.notes
         return Outcome(diagnosis.result, {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes,
-                       linearisation=diagnosis.data)
+                       linearisation=diagnosis.data, context=ctx)
     for n in names:
         region[n] = {"candidate": "quadratic", "level": local.levels[n], "step": "local"}
 
@@ -142,7 +143,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
             else:
                 k_final.detail["chosen"] = False
     result = "certified" if all(region[n]["level"] is not None for n in names) else "unknown"
-    return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes)
+    return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx)
 
 
 def _better(ctx, kind, uni, best):

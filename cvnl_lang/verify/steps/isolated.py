@@ -1,6 +1,7 @@
 """Step 0: each subsystem alone — its quadratic and neural (or polynomial) certificates.
 
-Every level is computed directly as one certified extreme-level query (see queries.py):
+Every level is computed directly as one certified extreme-level query (built in
+``compiler/passes/queries.py``):
 * quadratic local level c_loc: the largest c with 2||P Dg||_F <= λmin(Q) − margin on
   {xᵀPx <= c} ∩ box, capped so the ellipsoid stays strictly inside the box;
 * isolated ROA level c2 (any candidate): the largest c2 with ∇V·f <= −ε on the band
@@ -13,23 +14,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-import sympy as sp
-
 from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.verify.steps.queries import box_of, lie_derivative, query
+from cvnl_lang.compiler.passes import queries as Q
+from cvnl_lang.compiler.rational import to_fraction
+from cvnl_lang.verify.contract import Answer
 
 # Levels are placed strictly inside certified bounds by this relative gap.
 GAP = Fraction(1, 10 ** 6)
-
-
-def to_fraction(x) -> Fraction:
-    """An exact sympy Rational (or int/Fraction) as a Fraction; anything inexact is an error."""
-    if isinstance(x, Fraction):
-        return x
-    r = sp.Rational(x)
-    if not isinstance(r, sp.Rational):
-        raise ValueError(f"not an exact rational: {x}")
-    return Fraction(int(r.p), int(r.q))
 
 
 def below(x: Fraction) -> Fraction:
@@ -71,16 +62,14 @@ def ellipsoid_box_cap(der_sub, ir, name) -> Fraction:
 def boundary_cap(ctx, cand) -> Fraction | None:
     """Certified strict lower bound of min V over the box boundary (None: unknown)."""
     syms = cand_symbols(ctx, cand)
-    box = box_of(ctx.ir, cand.subsystem, syms)
+    box = Q.box_of(ctx.ir, cand.subsystem, syms)
     best = None
     for k, s in enumerate(syms):
         for side, val in (("lo", box[s][0]), ("hi", box[s][1])):
             face = dict(box)
             face[s] = (val, val)
-            q = query(f"boxcap.{cand.kind}.{cand.subsystem}.{s.name.split('.')[-1]}_{side}", "box", syms, face, (),
-                      -cand.V, cand.functions, ctx.origin(cand.subsystem), {"subsystem": cand.subsystem})
-            e = ctx.ledger.sup(q, ctx.level_tol)
-            if e.answer != "BOUNDED":
+            e = ctx.ledger.sup(Q.face_minimum(ctx.ir, cand, s, side, face), ctx.level_tol)
+            if e.answer != Answer.BOUNDED:
                 return None
             m = -Fraction(e.bound)  # min V on this face >= m
             best = m if best is None else min(best, m)
@@ -94,13 +83,10 @@ def cand_symbols(ctx, cand):
 def largest_level_where(ctx, cand, violating: list[Constraint], tag: str, kind: str) -> Fraction | None:
     """Strict certified lower bound of inf{V : x in box, x in violating region}; None = unknown.
     An empty violating region returns +inf as None-free sentinel handled by the caller (Fraction(10**9))."""
-    syms = cand_symbols(ctx, cand)
-    q = query(f"level.{tag}.{cand.subsystem}", kind, syms, box_of(ctx.ir, cand.subsystem, syms), violating,
-              -cand.V, cand.functions, ctx.origin(cand.subsystem), {"subsystem": cand.subsystem, "tag": tag})
-    e = ctx.ledger.sup(q, ctx.level_tol)
-    if e.answer == "EMPTY":
+    e = ctx.ledger.sup(Q.level(ctx.ir, cand, violating, tag, kind), ctx.level_tol)
+    if e.answer == Answer.EMPTY:
         return Fraction(10 ** 9)
-    if e.answer != "BOUNDED":
+    if e.answer != Answer.BOUNDED:
         return None
     return below(-Fraction(e.bound))
 
@@ -123,19 +109,15 @@ def quadratic_isolated(ctx, name: str) -> IsolatedLevels:
     cand = ctx.candidates["quadratic"][name]
     cap = ellipsoid_box_cap(d, ctx.ir, name)
     # local: 4 ||P Dg||_F^2 >= (λmin(Q) − margin)^2 is the violating region
-    PDg = d.P * d.Dg
-    frob2 = sp.Add(*[e ** 2 for e in PDg])
     thr = (ctx.lam_min_Q_lower(name) - ctx.margin) / 2
     notes = []
     if thr <= 0:
         return IsolatedLevels(name, "quadratic", None, None, cap, False, ["λmin(Q) <= margin"])
-    c_loc = largest_level_where(ctx, cand, [Constraint(frob2, thr * thr, None)], "local", "local")
+    c_loc = largest_level_where(ctx, cand, Q.local_violation(d, thr), "local", "local")
     if c_loc is None:
         return IsolatedLevels(name, "quadratic", None, None, cap, False, ["local level query unknown"])
     c_loc = min(c_loc, cap)
-    dV = lie_derivative(cand, d.f)
-    c2 = largest_level_where(ctx, cand, [Constraint(cand.V, c_loc, None), Constraint(dV, -ctx.eps, None)],
-                             "quad_roa", "quad_roa")
+    c2 = largest_level_where(ctx, cand, Q.decrease_violation(cand, d.f, c_loc, ctx.eps), "quad_roa", "quad_roa")
     if c2 is None:
         return IsolatedLevels(name, "quadratic", c_loc, None, cap, False, ["ROA level query unknown"])
     c2 = min(c2, cap)
@@ -150,7 +132,7 @@ def learned_isolated(ctx, name: str, kind: str, quad: IsolatedLevels) -> Isolate
     if not quad.ok or quad.outer is None:
         return IsolatedLevels(name, kind, None, None, None, False, ["no quadratic ROA to include into"])
     Vq = ctx.candidates["quadratic"][name].V
-    c1 = largest_level_where(ctx, cand, [Constraint(Vq, quad.outer, None)], f"{kind}_incl", "neural_incl")
+    c1 = largest_level_where(ctx, cand, Q.outside(Vq, quad.outer), f"{kind}_incl", "neural_incl")
     if c1 is None:
         return IsolatedLevels(name, kind, None, None, None, False, ["inclusion query unknown"])
     cap = boundary_cap(ctx, cand)
@@ -158,14 +140,10 @@ def learned_isolated(ctx, name: str, kind: str, quad: IsolatedLevels) -> Isolate
         return IsolatedLevels(name, kind, c1, None, None, False, ["box boundary query unknown"])
     c1 = min(c1, cap)
     # non-empty: V(0) <= c1 certified on the point box {0}
-    syms = cand_symbols(ctx, cand)
-    origin_box = {s: (Fraction(0), Fraction(0)) for s in syms}
-    e0 = ctx.ledger.sup(query(f"nonempty.{kind}.{name}", "nonempty", syms, origin_box, (), cand.V, cand.functions,
-                              ctx.origin(name), {"subsystem": name}), ctx.level_tol)
-    if e0.answer != "BOUNDED" or Fraction(e0.bound) >= c1:
+    e0 = ctx.ledger.sup(Q.value_at_origin(ctx.ir, cand, kind), ctx.level_tol)
+    if e0.answer != Answer.BOUNDED or Fraction(e0.bound) >= c1:
         return IsolatedLevels(name, kind, c1, None, cap, False, [f"V(0) is not below the inner level {float(c1):.4g}"])
-    dV = lie_derivative(cand, d.f)
-    c2 = largest_level_where(ctx, cand, [Constraint(cand.V, c1, None), Constraint(dV, -ctx.eps, None)],
+    c2 = largest_level_where(ctx, cand, Q.decrease_violation(cand, d.f, c1, ctx.eps),
                              f"{kind}_roa", "neural_roa" if kind == "neural" else "poly_roa")
     if c2 is None:
         return IsolatedLevels(name, kind, c1, None, cap, False, ["band level query unknown"])

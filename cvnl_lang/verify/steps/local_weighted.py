@@ -30,13 +30,11 @@ from fractions import Fraction
 import numpy as np
 import sympy as sp
 
-from cvnl_lang.compiler.obligation import Constraint
-from cvnl_lang.compiler.passes.weighted_norms import coupling_goals, own_linear_part, remainder_goal
+from cvnl_lang.compiler.passes.weighted_norms import own_linear_part
+from cvnl_lang.compiler.rational import sqrt_upper, to_fraction
 from cvnl_lang.verify.check.linalg import is_psd
-from cvnl_lang.verify.steps.chain import LocalResult, pair_sup_queries, self_sup_queries, sqrt_upper
-from cvnl_lang.verify.steps.isolated import to_fraction
-from cvnl_lang.verify.steps.mmatrix import SubsystemBounds, find_p, is_certified
-from cvnl_lang.verify.steps.queries import query
+from cvnl_lang.verify.steps.local import LocalResult, decide_sups, eigen_bounds
+from cvnl_lang.verify.steps.mmatrix import find_p, is_certified
 
 
 def decay_rate(P: sp.Matrix, Q: sp.Matrix) -> Fraction | None:
@@ -102,25 +100,15 @@ def network_local_weighted(ctx, c: dict[str, Fraction], p_hint: dict[str, Fracti
 
 
 def _weighted(ctx, c, p_hint):
-    ir, der = ctx.ir, ctx.der
-    names = [s.name for s in ir.subsystems]
-    self_queries = self_sup_queries(ctx, "local_w", c, remainder_goal)
-    pair_queries = []  # ((coupling, which), query)
-    for (t, s), cd in der.couplings.items():
-        own, other = coupling_goals(der.subsystems[t], der.subsystems[s], cd)
-        for which, expr in (("own", own), ("other", other)):
-            pair_queries += [(((t, s), which), q)
-                             for q in pair_sup_queries(ctx, f"local_w_gain.{t}.{s}.{which}", t, s, expr, c)]
-    answers = ctx.ledger.sup_many(self_queries + [q for _, q in pair_queries], ctx.gain_tol)
-    if any(e.answer == "UNKNOWN" for e in answers):
+    der = ctx.der
+    names = [s.name for s in ctx.ir.subsystems]
+    sups = decide_sups(ctx, "weighted", c)
+    if sups is None:
         return LocalResult(False, c, None, form="weighted")
-    rho = {n: sqrt_upper(Fraction(e.bound)) if e.answer == "BOUNDED" else Fraction(0)
-           for n, e in zip(names, answers)}
-    totals = {(key, which): Fraction(0) for key in der.couplings for which in ("own", "other")}
-    for (slot, _q), e in zip(pair_queries, answers[len(names):]):
-        totals[slot] += Fraction(e.bound) if e.answer == "BOUNDED" else 0
-    a = {key: sqrt_upper(totals[(key, "own")]) for key in der.couplings}
-    b = {key: sqrt_upper(totals[(key, "other")]) for key in der.couplings}
+    own, totals = sups
+    rho = {n: sqrt_upper(own[n]) for n in names}
+    a = {key: sqrt_upper(totals.get((key, "own"), Fraction(0))) for key in der.couplings}
+    b = {key: sqrt_upper(totals.get((key, "other"), Fraction(0))) for key in der.couplings}
     mu = {n: _decay(der, n) for n in names}
     if any(v is None for v in mu.values()):
         return LocalResult(False, c, None, form="weighted")
@@ -132,7 +120,7 @@ def _weighted(ctx, c, p_hint):
         p_w = hint if is_certified(lam, hint, cw) else None
     p_w = p_w or find_p(lam, cw)
     # the eigenvalue bounds are not in Λ' but certify the isolated local levels Step 1 starts from
-    bounds = {n: SubsystemBounds(ctx.lam_min_Q_lower(n), ctx.lam_min_P_lower(n), ctx.lam_max_P_upper(n)) for n in names}
+    bounds = eigen_bounds(ctx, names)
     return LocalResult(p_w is not None, c, {n: v * v for n, v in zip(names, p_w)} if p_w else None, rho, b, lam,
                        bounds=bounds, form="weighted", p_w=dict(zip(names, p_w)) if p_w else None, decay=mu,
                        r_own=a)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cvnl_lang.compiler.backends.training.settings import resolve
+from cvnl_lang.compiler.backends.training.presets import resolve
 from cvnl_lang.compiler.backends.training.torch_printer import TorchPrinter, local_names, number_text
 from cvnl_lang.compiler.ir import Num, SubsystemIR, SystemIR
 from cvnl_lang.diagnostics import Diagnostic, ModelError
