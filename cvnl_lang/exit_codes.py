@@ -1,4 +1,4 @@
-"""The exit status of every cvnlc command (README "Exit codes"): shared by the CLI and the jobs it runs."""
+"""The exit status of every cvnlc command (the README lists them under "Commands"): shared by the CLI and the jobs it runs."""
 from __future__ import annotations
 
 EXIT_OK = 0            # certified / proved / the check passed

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,3 +140,20 @@ def test_casadi_jacobians_match_sympy_at_random_points(der3):
         ti, si = int(t[1:]), int(s[1:])
         expect[2 * ti - 2:2 * ti] += np.array(fns[f"G_{t}_{s}"](x[2 * ti - 2:2 * ti], x[2 * si - 2:2 * si])).ravel()
     assert np.allclose(net, expect)
+
+
+def test_compile_writes_casadi_functions_that_load_and_agree(tmp_path):
+    """`cvnlc compile` saves the casadi functions; loaded back, the network field of the (non-VdP,
+    2-D + 1-D) toy agrees with the exact sympy field."""
+    import casadi as ca
+
+    from cvnl_lang.cli import main
+    root = Path(__file__).resolve().parents[1]
+    assert main(["compile", str(root / "examples" / "toy" / "toy2.net"), "-o", str(tmp_path)]) == 0
+    names = sorted(p.name for p in (tmp_path / "casadi").glob("*.casadi"))
+    assert names == sorted(["f_A.casadi", "jac_f_A.casadi", "f_B.casadi", "jac_f_B.casadi", "G_A_B.casadi",
+                            "jac_G_A_B.casadi", "G_B_A.casadi", "jac_G_B_A.casadi", "network.casadi"])
+    net = ca.Function.load(str(tmp_path / "casadi" / "network.casadi"))
+    x, y, z = 0.3, -0.7, 0.4
+    expect = [y, -x - y + 0.1 * z, -z - z ** 3 + 0.05 * z * x]
+    assert np.allclose(np.array(net([x, y, z])).ravel(), expect, atol=1e-15)

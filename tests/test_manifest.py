@@ -89,3 +89,24 @@ def test_check_smt_on_the_manifest_folder(toy_run, capsys):
     _z3_or_skip()
     assert main(["check-smt", str(toy_run / "smt"), "--solver", "z3", "--timeout", "20"]) == 0
     assert "proved" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_the_certificate_lists_answers_in_the_same_order_under_any_hash_seed(tmp_path):
+    """certificate.json (and so the manifest) does not depend on Python's string hashing: a neural
+    region rests on answers of two candidate kinds, listed in a fixed order."""
+    import os
+    import subprocess
+    import sys
+    data = ROOT / "tests" / "data" / "toyn"
+    orders = []
+    for seed in ("1", "5"):  # seeds under which a set of the two kind names iterates in opposite orders
+        out = tmp_path / f"seed{seed}"
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        subprocess.run([sys.executable, "-m", "cvnl_lang.cli", "verify", str(data / "toyn.net"), "-o", str(out),
+                        "--weights", str(data), "--no-plots", "--jobs", "1"], check=True, env=env,
+                       capture_output=True)
+        cert = json.loads((out / "certificate.json").read_text())
+        assert {r["candidate"] for r in cert["region"].values()} == {"neural"}
+        orders.append([(o["id"], o["key"]) for o in cert["obligations"]])
+    assert orders[0] == orders[1]

@@ -38,12 +38,17 @@ def load_levels(path: str, system) -> dict:
 
 
 def further_outputs(ir, out_dir: Path, args) -> None:
-    """The emit steps after ir.json: DIR/derivation.json (exact A, Q, P, Jacobians), the SMT-LIB files
-    of every obligation whose constants are known (``--levels`` or levels fixed in the model), and
-    one standalone training script per distinct subsystem with a neural candidate."""
+    """The emit steps after ir.json: DIR/derivation.json (exact A, Q, P, Jacobians), DIR/casadi/*.casadi
+    (the vector fields, couplings and their Jacobians as casadi Functions), the SMT-LIB files of every
+    obligation whose constants are known (``--levels`` or levels fixed in the model), and one
+    standalone training script per distinct subsystem with a neural candidate."""
     from cvnl_lang.compiler.backends.smtlib.levels import compile_outputs
+    from cvnl_lang.compiler.passes.casadi_functions import write_casadi_functions
+    from cvnl_lang.compiler.passes.derive import derive
 
-    compile_outputs(ir, out_dir, getattr(args, "levels_data", None))
+    der = derive(ir)
+    compile_outputs(ir, out_dir, getattr(args, "levels_data", None), der=der)
+    write_casadi_functions(ir, der, Path(out_dir) / "casadi")
     if any(ly.kind == "neural" for ly in ir.lyapunov):
         from cvnl_lang.compiler.backends.training.emit import emit_training_scripts
         jobs = emit_training_scripts(ir, out_dir)

@@ -8,6 +8,9 @@
   network(x)                    the whole vector field, states in IR order (subsystems, then declared states)
 The casadi expressions are built from the sympy ones node by node (exact rationals become their float64 value);
 Jacobians are casadi's own automatic differentiation, so comparing them with the sympy Jacobians checks both.
+``write_casadi_functions`` saves them under ``cvnlc compile``'s DIR/casadi/<name>.casadi, for users who simulate,
+optimise or generate code from the model in casadi (``casadi.Function.load``). Numeric use only: nothing
+certified rests on them.
 """
 from __future__ import annotations
 
@@ -83,3 +86,21 @@ def casadi_functions(ir: SystemIR, derivation) -> dict[str, ca.Function]:
     x_all = ca.vertcat(*[xs[n] for n in order])
     out["network"] = ca.Function("network", [x_all], [ca.vertcat(*[total[n] for n in order])], ["x"], ["f"])
     return out
+
+
+def write_casadi_functions(ir: SystemIR, derivation, out_dir) -> list:
+    """Save every function of ``casadi_functions`` as ``out_dir/<name>.casadi`` (each file written to a
+    temporary name in the same folder, then renamed: no half-written file is left)."""
+    import os
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name, fn in casadi_functions(ir, derivation).items():
+        target = out / f"{name}.casadi"
+        tmp = out / f".{name}.casadi.tmp"
+        fn.save(str(tmp))
+        os.replace(tmp, target)
+        paths.append(target)
+    return paths

@@ -102,6 +102,7 @@ class Entry:
     certificate: Any = None
     obligation: Obligation | None = None
     certificate_file: str | None = None   # the leaves live in this cache file instead of memory
+    key: str | None = None                # obligation_key(obligation), set by the store that holds it
 
     def to_json(self, with_leaves: bool = True) -> dict:
         d = {"id": self.id, "kind": self.kind, "query": self.query, "answer": self.answer, "bound": self.bound,

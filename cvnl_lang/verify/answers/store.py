@@ -80,7 +80,7 @@ class AnswerStore:
     def add(self, key: str, e: Entry) -> Entry:
         """Record an answer the verifier decided: memo, twins, cache. The entry names the solver
         that decided it (the cache hands an answer back only to a verifier of that name)."""
-        e.solver = self.solver
+        e.solver, e.key = self.solver, key
         self.decided.append(e)
         self._memo[key] = e
         self.on_new(e)
@@ -101,7 +101,7 @@ class AnswerStore:
             return None
         e = Entry(d["id"], d["kind"], d["query"], answer, d["bound"], d["lower"], d["time_s"], d["leaves"],
                   d["origin"], d.get("solver", "builtin"), d.get("meta", {}), None, ob,
-                  certificate_file=f"cache/{key}.json" if d.get("certificate") is not None else None)
+                  certificate_file=f"cache/{key}.json" if d.get("certificate") is not None else None, key=key)
         self.cached += 1
         self._memo[key] = e
         self.on_new(e)
@@ -121,7 +121,7 @@ class AnswerStore:
             return None
         twin, cert = found
         e = Entry(ob.id, ob.kind, twin.query, twin.answer, twin.bound, twin.lower, 0.0, twin.leaves,
-                  origin_json(ob), twin.solver, {**ob.meta, "twin_of": twin.id}, cert, ob)
+                  origin_json(ob), twin.solver, {**ob.meta, "twin_of": twin.id}, cert, ob, key=key)
         self._memo[key] = e
         self.on_new(e)
         self._save(key, e)

@@ -44,11 +44,18 @@ def candidate_json(cand) -> dict:
     return {}
 
 
+def answer_key(e) -> str:
+    """An entry's content digest (the store sets it; computed for an entry made elsewhere)."""
+    if e.key is None:
+        from cvnl_lang.verify.answers.entry import obligation_key
+        e.key = obligation_key(e.obligation)
+    return e.key
+
+
 def entry_json(e, serialize) -> dict:
     d = e.to_json(with_leaves=True)
     if e.obligation is not None:  # the content digest: links the answer to its smt/manifest.json row
-        from cvnl_lang.verify.answers.entry import obligation_key
-        d["key"] = obligation_key(e.obligation)
+        d["key"] = answer_key(e)
     if serialize is not None and e.obligation is not None:
         try:
             d["obligation"] = serialize(e.obligation)
@@ -100,7 +107,7 @@ def rested_entries(outcome) -> list:
     """The ledger entries the certified region rests on, in order, without duplicates."""
     used = []
     kinds = {r["candidate"] for r in outcome.region.values()}
-    for kind in kinds | {"quadratic"}:
+    for kind in ["quadratic"] + sorted(kinds - {"quadratic"}):  # a fixed order: the certificate is deterministic
         for lv in outcome.isolated.get(kind, {}).values():
             used += lv.entries
     for step in outcome.steps:

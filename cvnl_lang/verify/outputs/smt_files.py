@@ -29,8 +29,8 @@ from cvnl_lang.compiler.backends.smtlib.dialects import DIALECTS
 from cvnl_lang.compiler.backends.smtlib.emit import UNINTERPRETED_HEADER, obligation_to_smt
 from cvnl_lang.compiler.backends.smtlib.printer import UnsupportedTerm
 from cvnl_lang.fsutil import atomic_write_text
-from cvnl_lang.verify.answers.entry import obligation_key
 from cvnl_lang.verify.contract import Answer
+from cvnl_lang.verify.outputs.certificate import answer_key
 
 MANIFEST_FORMAT = "cvnl.smt-manifest/1"
 
@@ -59,10 +59,6 @@ def _uninterpreted(text: str) -> list[str]:
         if not line.startswith(";"):
             return []
     return []
-
-
-def answer_key(entry) -> str:
-    return obligation_key(entry.obligation)
 
 
 def write_answer_files(entries, run_dir, dialects=DIALECTS) -> dict:

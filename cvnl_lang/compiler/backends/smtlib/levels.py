@@ -208,7 +208,7 @@ def emit_for_run(ir: SystemIR, der, record: Mapping, out_dir, *, neural: Mapping
 
 
 def compile_outputs(ir: SystemIR, out_dir, levels: Mapping | None = None, *,
-                    neural: Mapping[str, Candidate] | None = None, with_source: bool = True) -> list[Path]:
+                    neural: Mapping[str, Candidate] | None = None, with_source: bool = True, der=None) -> list[Path]:
     """The part of ``cvnlc compile -o DIR [--levels L]`` owned by this back end: ``DIR/derivation.json`` (exact
     A, Q, P, Jacobians) and, when levels are known (``--levels`` or fixed in the model's strategy),
     ``DIR/smt/<dialect>/<id>.smt2``. Raises ModelError (not Hurwitz, bad levels). Returns the written paths."""
@@ -216,7 +216,7 @@ def compile_outputs(ir: SystemIR, out_dir, levels: Mapping | None = None, *,
     from cvnl_lang.compiler.passes.derive import derive
 
     out = Path(out_dir)
-    der = derive(ir)
+    der = der if der is not None else derive(ir)
     target = out / "derivation.json"
     write_atomic(target, der.dumps())
     paths = [target]
