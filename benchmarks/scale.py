@@ -47,7 +47,7 @@ def run_one(args) -> dict:
         tracemalloc.start()
 
     def verify(executor=None):
-        kw = {"plots": False, "search": "uniform", "executor": executor, "console": None}
+        kw = {"plots": False, "search": "uniform", "executor": executor, "console": None, "estimates": False}
         if args.jobs:
             kw["jobs"] = args.jobs
         if args.profile:

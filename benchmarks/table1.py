@@ -71,7 +71,8 @@ def main(argv=None) -> int:
             wdir = wdir.parent / f"run_{arch}" / "weights"
         out = Path(args.out) / f"{density}_{arch}"
         t = time.perf_counter()
-        rc = verify_model(None, out, weights=wdir, search=args.search, plots=False, ir=ir, jobs=args.jobs).exit_code
+        rc = verify_model(None, out, weights=wdir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
+                          estimates=False).exit_code
         wall = time.perf_counter() - t
         rep = json.loads((out / "report.json").read_text())
         steps = {r["step"]: {"ok": r.get("ok", True), "scale": r.get("scale"), "total_area": r.get("total_area"),

@@ -16,6 +16,8 @@ def add_arguments(p):
     p.add_argument("--search", choices=["uniform", "per_subsystem", "both"])
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-estimates", action="store_true",
+                   help="skip the report's simulation estimates of the true and best possible regions")
     p.add_argument("--scheduler", help="train and verify on a Dask cluster at this address (tcp://HOST:PORT)")
     p.add_argument("--recheck", action="store_true",
                    help="then re-derive the certificate's claim with the independent checker (`cvnlc recheck`)")
@@ -41,7 +43,7 @@ def run(args) -> int:
         train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True,
                   executor=executor)
     rc = verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
-                      plots=not args.no_plots, ir=ir, jobs=args.jobs,
+                      plots=not args.no_plots, estimates=not args.no_estimates, ir=ir, jobs=args.jobs,
                       fallback_jobs=machine_jobs(), executor=executor).exit_code
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())

@@ -13,6 +13,8 @@ def add_arguments(p):
     p.add_argument("--solver", choices=["builtin", "dreal"], help="override the model's solver")
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true", help="skip plots")
+    p.add_argument("--no-estimates", action="store_true",
+                   help="skip the report's simulation estimates of the true and best possible regions")
     p.add_argument("--jobs", type=int, help="worker processes for independent obligations "
                                              "(default: the model's `jobs`, else one per CPU core)")
     p.add_argument("--scheduler", help="send obligations to a Dask cluster at this address (tcp://HOST:PORT)")
@@ -31,7 +33,7 @@ def run(args) -> int:
         from cvnl_lang.verify.executors import DaskExecutor
         executor = DaskExecutor(args.scheduler)
     rc = verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
-                      search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
+                      search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots, estimates=not args.no_estimates,
                       jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
                       incremental=args.incremental).exit_code
     if rc == 0 and getattr(args, "recheck", False):

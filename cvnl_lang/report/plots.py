@@ -37,9 +37,11 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
         if st.ok and st.levels and st.detail.get("kind_best"):
             kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
             final_kind_levels[kind] = st.levels
+    from cvnl_lang.report.truth import last_masks
+    truth = last_masks(ctx) or {}  # the report's simulation estimates, made just before
     for sub in ctx.ir.subsystems:
         sets = certified_sets(outcome, ctx.candidates, sub.name, final_kind_levels)
-        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates)
+        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name))
         written += _save(fig, plot_dir / f"sets_{sub.name}")
         plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 4))

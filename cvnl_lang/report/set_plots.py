@@ -41,12 +41,14 @@ def certified_sets(outcome, candidates, name: str, final_kind_levels: dict) -> l
     return out
 
 
-def sets_figure(plt, network: str, sub, sets: list[CertifiedSet], candidates):
+def sets_figure(plt, network: str, sub, sets: list[CertifiedSet], candidates, truth: dict | None = None):
+    """truth: for 2-D subsystems, the simulation estimates of report/truth.py ({"isolated": (axes,
+    points, mask), "limit": (axes, mask) or None}), drawn as dotted boundaries."""
     n = len(sub.states)
     if n == 1:
         return _interval_figure(plt, network, sub, sets, candidates)
     if n == 2:
-        return _plane_figure(plt, network, sub, sets, candidates)
+        return _plane_figure(plt, network, sub, sets, candidates, truth)
     return _slices_figure(plt, network, sub, sets, candidates)
 
 
@@ -66,7 +68,26 @@ def _legend(ax, **kwargs) -> None:
         ax.legend(**kwargs)
 
 
-def _plane_figure(plt, network, sub, sets, candidates):
+# the simulation estimates (report/truth.py): never certified, drawn dotted
+TRUTH_STYLES = {"isolated": ("0.25", "true isolated ROA, estimated (simulation)"),
+                "limit": ("tab:purple", "compositional limit, estimated (simulation)")}
+
+
+def _truth_contours(ax, truth: dict) -> None:
+    for key, (color, label) in TRUTH_STYLES.items():
+        got = truth.get(key)
+        if got is None:
+            continue
+        axes, mask = (got[0], got[2]) if key == "isolated" else got
+        Z = mask.reshape(len(axes[0]), len(axes[1])).T.astype(float)
+        if Z.min() < 0.5 < Z.max():
+            ax.contour(axes[0], axes[1], Z, levels=[0.5], colors=[color], linestyles=":", linewidths=1.4)
+        else:
+            label += " (covers the whole plot)" if Z.min() >= 0.5 else " (empty)"
+        ax.plot([], [], color=color, ls=":", lw=1.4, label=label)
+
+
+def _plane_figure(plt, network, sub, sets, candidates, truth=None):
     n = sub.name
     fig, ax = plt.subplots(figsize=(4.2, 5.6))
     for s in sets:
@@ -74,6 +95,8 @@ def _plane_figure(plt, network, sub, sets, candidates):
         Z = V.reshape(len(axes[0]), len(axes[1])).T
         label = _contour(ax, axes[0], axes[1], Z, s)
         ax.plot([], [], color=s.color, ls=s.linestyle, label=label)
+    if truth:
+        _truth_contours(ax, truth)
     ax.set_xlim(float(sub.states[0].lo), float(sub.states[0].hi))
     ax.set_ylim(float(sub.states[1].lo), float(sub.states[1].hi))
     ax.set_xlabel(f"{n}.{sub.states[0].name}")

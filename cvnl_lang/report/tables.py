@@ -17,7 +17,7 @@ def _lv(x):
     return None if x is None else float(x)
 
 
-def build_report(ctx, outcome) -> dict:
+def build_report(ctx, outcome, *, estimates: bool = True) -> dict:
     names = [s.name for s in ctx.ir.subsystems]
     rows = []
     for kind, per in outcome.isolated.items():
@@ -51,7 +51,7 @@ def build_report(ctx, outcome) -> dict:
         final_measures.update(measure_table(ctx, r["candidate"], {n: r["level"]}))
     final_area = {n: m.value for n, m in final_measures.items()}
     dims = {s.name: len(s.states) for s in ctx.ir.subsystems}
-    return {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,
+    rep = {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,
             "total_label": total_label(dims.values()), "rows": rows, "final": final,
             "final_area": final_area, "final_total_area": sum(final_area.values()),
             "final_measures": {n: m.to_json() for n, m in final_measures.items()},
@@ -60,6 +60,18 @@ def build_report(ctx, outcome) -> dict:
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
             "twinned": outcome.ledger.twinned,
             "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
+    rep["truth_estimates"] = truth_estimates(ctx, final_area) if estimates else \
+        {"estimate": True, "error": "skipped (--no-estimates)", "subsystems": {}, "total": {}}
+    return rep
+
+
+def truth_estimates(ctx, final_area: dict) -> dict:
+    """Simulation estimates beside the certificate (report/truth.py); a failure is a note."""
+    from cvnl_lang.report.truth import estimate_cached, public
+    try:
+        return public(estimate_cached(ctx, final_area))
+    except Exception as e:  # noqa: BLE001 - estimates never stop a report
+        return {"estimate": True, "error": f"{type(e).__name__}: {e}", "subsystems": {}, "total": {}}
 
 
 def total_label(dimensions) -> str:
@@ -102,6 +114,8 @@ def render_markdown(rep: dict) -> str:
         out.append(f"| {name} | {ok} | {scale} | {area} | {wall} | {lv} |")
     out += ["", _caption(rep, names), ""]
     out += _final_table(rep, names)
+    if rep.get("truth_estimates"):
+        out += [""] + _truth_table(rep, names)
     if rep["notes"]:
         out += ["", "Notes:"] + [f"- {n}" for n in rep["notes"]]
     return "\n".join(out) + "\n"
@@ -127,6 +141,43 @@ def _final_table(rep: dict, names: list[str]) -> list[str]:
         dim = rep["dimensions"][n]
         out.append(f"| {n} | {dim} | {f['candidate']} | {level} | {value} | {measure_name(dim)} | "
                    f"{m['method'] if m else '–'} |")
+    return out
+
+
+def _num(v, fmt=".2f") -> str:
+    return "–" if v is None else format(v, fmt)
+
+
+def _truth_table(rep: dict, names: list[str]) -> list[str]:
+    """How far from the truth: simulation estimates (report/truth.py), never certified."""
+    te = rep["truth_estimates"]
+    out = ["## How far from the truth (**estimate**, by simulation, not certified)", ""]
+    if te.get("error"):
+        return out + [f"No estimate: {te['error']}."]
+    out += ["| subsystem | measure | certified | true isolated ROA (**estimate**) | certified / true | "
+            "compositional limit (**estimate**) | certified / limit |", "|---|---|---|---|---|---|---|"]
+    notes, grids = [], set()
+    for n in names:
+        r = te["subsystems"].get(n)
+        if r is None:
+            continue
+        iso, lim = r.get("isolated"), r.get("limit")
+        if iso:
+            grids.add(f"{r['dimension']}-D: isolated {iso['grid']}" + (f", limit {lim['grid']}" if lim else ""))
+        out.append(f"| {n} | {measure_name(r['dimension'])} | {r['certified']:.2f} | "
+                   f"{_num(iso and iso['value'])} | {_num(r['certified_over_isolated'], '.1%')} | "
+                   f"{_num(lim and lim['value'])} | {_num(r['certified_over_limit'], '.1%')} |")
+        notes += [f"{n}: {m}" for m in r.get("notes", [])]
+    t = te["total"]
+    out.append(f"| **{rep['total_label']}** | | {t['certified']:.2f} | {_num(t['isolated'])} | "
+               f"{_num(t['certified_over_isolated'], '.1%')} | {_num(t['limit'])} | "
+               f"{_num(t['certified_over_limit'], '.1%')} |")
+    out += ["", f"Estimates, not part of the certificate (grid nodes: {'; '.join(sorted(grids)) or '–'}; "
+            f"{te['wall_s']:.1f} s). True isolated ROA: {te['method']}. Compositional limit (the largest "
+            f"product set a certificate of this kind could reach, approximately): {te['limit_method']}. "
+            "A total is given only when every subsystem has an estimate."]
+    if notes:
+        out += [""] + [f"- {m}" for m in notes]
     return out
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
 
 
-def write_run(run, out_dir: Path, *, plots: bool = True, say=print) -> dict:
+def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True, say=print) -> dict:
     """Write the outputs of ``run`` (a ``verify.run.job.VerifyRun``); returns the report."""
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
@@ -29,7 +29,7 @@ def write_run(run, out_dir: Path, *, plots: bool = True, say=print) -> dict:
     if outcome.linearisation is not None:
         cert["linearisation"] = outcome.linearisation  # the eigenvalue a refutation rests on, or the hint
     write_certificate(out_dir, cert)
-    report = build_report(ctx, outcome)
+    report = build_report(ctx, outcome, estimates=estimates)
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all

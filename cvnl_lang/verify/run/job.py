@@ -36,10 +36,13 @@ class VerifyRun:
 
 
 def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None, timeout=None, plots=True,
-                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1, incremental=False) -> VerifyRun:
+                 console=None, ir=None, jobs=None, executor=None, fallback_jobs=1, incremental=False,
+                 estimates=True) -> VerifyRun:
     """jobs: worker processes (None: the model's `jobs` option, else fallback_jobs).
     incremental: start from the levels of OUT/certificate.json (an earlier run of this network) and
-    keep them where they still certify: with the answer cache, an edit re-decides only its dependents."""
+    keep them where they still certify: with the answer cache, an edit re-decides only its dependents.
+    estimates: the report's simulation estimates of how far the certificate is from the truth
+    (report/truth.py; seconds per run, never part of the certificate)."""
     from cvnl_lang.compiler.passes.derive import derive
     from cvnl_lang.verify.outputs.write import write_run
     from cvnl_lang.verify.run.strategy import run_strategy
@@ -81,7 +84,7 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     finally:
         verifier.close()  # the worker pool lives for the steps only
     run = VerifyRun(ir, der, cands, outcome)
-    rep = write_run(run, out_dir, plots=plots, say=say)
+    rep = write_run(run, out_dir, plots=plots, estimates=estimates, say=say)
     run.total_area, run.wall_s = rep["final_total_area"], time.perf_counter() - t0
     say(f"result: {outcome.result}; total certified area {run.total_area:.2f}; "
         f"{run.wall_s:.1f} s; wrote {out_dir}/certificate.json, report.md, plots/, smt/")
