@@ -3,7 +3,6 @@ decided (cross-checked with z3 where installed), and a statement made false by a
 from __future__ import annotations
 
 import json
-import shutil
 from fractions import Fraction
 from pathlib import Path
 

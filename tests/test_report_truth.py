@@ -93,7 +93,7 @@ def _without_timings(x):
     return x
 
 
-def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path, monkeypatch):
+def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path):
     out = tmp_path / "with"
     assert main(["verify", str(TOY2), "-o", str(out)]) == 0
     rep = json.loads((out / "report.json").read_text())
@@ -112,10 +112,8 @@ def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path, monkeyp
     assert "truth" not in cert_text and "simulation estimate" not in cert_text
 
     # the certificate is the same without the estimates (up to timings)
-    import cvnl_lang.report.tables as tables
-    monkeypatch.setattr(tables, "truth_estimates", lambda ctx, final_area: None)
     bare = tmp_path / "without"
-    assert main(["verify", str(TOY2), "-o", str(bare), "--no-plots"]) == 0
+    assert main(["verify", str(TOY2), "-o", str(bare), "--no-plots", "--no-estimates"]) == 0
     a = json.loads(cert_text)
     b = json.loads((bare / "certificate.json").read_text())
     assert _without_timings(a) == _without_timings(b)

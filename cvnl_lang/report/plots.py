@@ -24,7 +24,9 @@ def _save(fig, path: Path) -> list[Path]:
     return out
 
 
-def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
+def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None) -> list[Path]:
+    """truth_masks: the report's simulation estimates per subsystem (``build_report``'s
+    ``_truth_masks``), drawn as boundaries on the 2-D plots."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -37,8 +39,7 @@ def plot_all(ctx, outcome, out_dir: Path) -> list[Path]:
         if st.ok and st.levels and st.detail.get("kind_best"):
             kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
             final_kind_levels[kind] = st.levels
-    from cvnl_lang.report.truth import last_masks
-    truth = last_masks(ctx) or {}  # the report's simulation estimates, made just before
+    truth = truth_masks or {}
     for sub in ctx.ir.subsystems:
         sets = certified_sets(outcome, ctx.candidates, sub.name, final_kind_levels)
         fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name))

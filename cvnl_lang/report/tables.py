@@ -60,16 +60,19 @@ def build_report(ctx, outcome, *, estimates: bool = True) -> dict:
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
             "twinned": outcome.ledger.twinned,
             "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
-    rep["truth_estimates"] = truth_estimates(ctx, final_area) if estimates else \
+    est = truth_estimates(ctx, final_area) if estimates else \
         {"estimate": True, "error": "skipped (--no-estimates)", "subsystems": {}, "total": {}}
+    from cvnl_lang.report.truth import public
+    rep["truth_estimates"] = public(est)
+    rep["_truth_masks"] = est.get("_masks", {})  # for the plots; keys starting "_" stay out of report.json
     return rep
 
 
 def truth_estimates(ctx, final_area: dict) -> dict:
     """Simulation estimates beside the certificate (report/truth.py); a failure is a note."""
-    from cvnl_lang.report.truth import estimate_cached, public
+    from cvnl_lang.report.truth import estimate
     try:
-        return public(estimate_cached(ctx, final_area))
+        return estimate(ctx, final_area)
     except Exception as e:  # noqa: BLE001 - estimates never stop a report
         return {"estimate": True, "error": f"{type(e).__name__}: {e}", "subsystems": {}, "total": {}}
 
@@ -182,5 +185,6 @@ def _truth_table(rep: dict, names: list[str]) -> list[str]:
 
 
 def write_report(out_dir: Path, rep: dict) -> None:
-    atomic_write_text(Path(out_dir) / "report.json", json.dumps(rep, indent=1, default=str) + "\n")
+    public = {k: v for k, v in rep.items() if not k.startswith("_")}
+    atomic_write_text(Path(out_dir) / "report.json", json.dumps(public, indent=1, default=str) + "\n")
     atomic_write_text(Path(out_dir) / "report.md", render_markdown(rep))

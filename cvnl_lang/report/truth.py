@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 
 import numpy as np
 import sympy as sp
@@ -367,33 +366,6 @@ def _limit(ctx, names, subs, iso, out, t0: float) -> None:
                            "grid": " x ".join(str(len(a)) for a in axes), "rounds": rounds,
                            "settled": settled}
         out[n]["_limit_mask"] = (axes, S[n])
-
-
-# The last estimate, for the plots drawn after the report from the same run's context (held by
-# a weak reference: a finished run is not kept alive by its estimate).
-_last: dict = {}
-
-
-def _is_last(ctx) -> bool:
-    ref = _last.get("ctx")
-    return ref is not None and ref() is ctx
-
-
-def estimate_cached(ctx, certified: dict) -> dict:
-    if _is_last(ctx):
-        return _last["value"]
-    value = estimate(ctx, certified)
-    _last.clear()
-    try:
-        _last.update(ctx=weakref.ref(ctx), value=value)
-    except TypeError:  # a context without weak references: not kept
-        pass
-    return value
-
-
-def last_masks(ctx) -> dict | None:
-    """The masks of the estimate made for ``ctx``, if any (plots: contours of the converged sets)."""
-    return _last["value"]["_masks"] if _is_last(ctx) else None
 
 
 def public(est: dict) -> dict:

@@ -16,6 +16,7 @@ from one certified ``sup`` over a closed region:
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from fractions import Fraction
 
 import sympy as sp
@@ -53,10 +54,6 @@ def query(id_: str, kind: str, variables, box, region, goal, functions, origin=N
     return Obligation(id=id_, kind=kind, variables=tuple(variables), box=dict(box), region=region, goal=goal,
                       bound=None, origin=origin, functions=dict(functions),
                       needs=O.needs_of([goal] + [c.expr for c in region], functions), meta=dict(meta or {}))
-
-
-def lie_derivative(cand, field: sp.Matrix) -> sp.Expr:
-    return cand.lie_derivative(field)
 
 
 def coupling_terms(der, cand, target: str) -> list[tuple[str, sp.Expr]]:
@@ -170,10 +167,11 @@ def reach_violation(ir, der, cand_i, cands_j: dict, v_i: Fraction, v_j: dict, ep
     """Query form of ineq3: ``sup V_i`` over {V_i <= v_i, ∇V_i·(f_i + Σ_j G_ij) >= -eps} with every
     source x_j in {V_j <= v_j} (∩ boxes).  id ``reach_direct.<S>``."""
     n = cand_i.subsystem
+    terms = coupling_terms(der, cand_i, n)
     total = cand_i.lie_derivative(der.subsystems[n].f)
-    for _s, term in coupling_terms(der, cand_i, n):
+    for _s, term in terms:
         total = total + term
-    sources = [s for s, _ in coupling_terms(der, cand_i, n)]
+    sources = [s for s, _ in terms]
     region = [Constraint(cand_i.V, None, v_i), Constraint(total, -eps, None)]
     region += [Constraint(cands_j[s].V, None, v_j[s]) for s in sources]
     variables = list(cand_i.symbols) + [x for s in sources for x in cands_j[s].symbols]
@@ -193,7 +191,7 @@ def reach_violation_in_boxes(ir, der, cand_i, cands_j: dict, v: dict, eps: Fract
     wherever the couplings are affine in the sources)."""
     n = cand_i.subsystem
     ob = reach_violation(ir, der, cand_i, cands_j, v[n], v, eps)
-    sources = [s for s, _ in coupling_terms(der, cand_i, n)]
+    sources = [s for (t, s) in der.couplings if t == n]
     ob = sources_to_boxes(ob, {s: boxes[s] for s in sources}, meta={"subsystem": n, "outer": v[n], "kind": kind})
     return restrict_box(ob, boxes[n])
 
@@ -211,11 +209,10 @@ def gain_in_boxes(ir, der, cand_i, cand_j, v_i: Fraction, v_j: Fraction, boxes: 
 
 
 def _with_meta(ob: Obligation, meta: dict, origin) -> Obligation:
-    from dataclasses import replace
     return replace(ob, meta=dict(meta), origin=origin)
 
 
 __all__ = ["box_of", "coupling_frobenius_goal", "coupling_goals", "coupling_terms", "decrease_violation",
-           "ellipsoid_box", "face_minimum", "gain_in_boxes", "level", "lie_derivative", "local_frobenius_goal",
+           "ellipsoid_box", "face_minimum", "gain_in_boxes", "level", "local_frobenius_goal",
            "local_sups", "local_violation", "outside", "pair_sups", "query", "reach_violation", "reach_violation_in_boxes",
            "remainder_goal", "source_extent", "sublevel_box", "value_at_origin"]

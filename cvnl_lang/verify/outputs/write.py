@@ -33,7 +33,7 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all
-        plot_all(ctx, outcome, out_dir)
+        plot_all(ctx, outcome, out_dir, truth_masks=report["_truth_masks"])
     _write_run_files(ir, cands, outcome, out_dir)
     _write_smt(certificate_entries(outcome), out_dir, say)
     return report

@@ -31,10 +31,6 @@ REPORT_GAIN_TOL = 1e-3         # the reach gains g_ij of a chain closed by reach
 FAIL_FAST_BUDGET_DIVISOR = 8   # optional (fail-fast) attempts get an eighth of that budget
 
 
-def frac_level(x) -> Fraction:
-    return x if isinstance(x, Fraction) else Fraction(x)
-
-
 # ------------------------------------------------------------------ steps 2 and 3
 @dataclass
 class ChainResult:
