@@ -9,6 +9,12 @@ with one JSON line::
 
     python benchmarks/scale.py [--sizes 10 30 100] [--seed 0] [--density 3] [--jobs N]
                                [--dask WORKERS] [--budget-s 900] [--profile DIR] [--out DIR]
+    python benchmarks/scale.py --neural [--sizes 10 30 100] [--independent] [--compare-independent 10]
+
+``--neural`` trains and verifies neural candidates in all three steps (benchmarks/scale_neural.py:
+its record has train_s, verify_s, wall_s, area, area_quadratic, peak_rss_mb); ``--independent``
+trains every instance from scratch; ``--compare-independent K`` retrains K sampled subsystems of the
+largest size from scratch and compares their isolated certified areas with the amortised ones.
 
 ``obligations`` counts every verifier query the run decided (the ledger), ``certificate_obligations``
 those the certificate rests on. ``wall_s`` is the verify_model call (load, derive, all steps,
@@ -91,6 +97,36 @@ def _decided(report: dict, cert: dict) -> int:
     return len(cert["obligations"])
 
 
+BULKY = ("timings", "isolated_neural_by_subsystem", "mu")
+
+
+def _neural_summary(args, sizes: list[dict]) -> dict:
+    """Cost per subsystem from the smallest to the largest size, the neural-over-quadratic area, and
+    the comparison with independent training (a child process of its own)."""
+    out: dict = {}
+    done = [r for r in sizes if r.get("result") is not None]
+    if len(done) >= 2:
+        lo, hi = done[0], done[-1]
+        out["wall_per_subsystem_ratio"] = {"from": lo["subsystems"], "to": hi["subsystems"],
+                                           "ratio": round(hi["wall_per_subsystem_s"] / lo["wall_per_subsystem_s"], 3)}
+    out["neural_over_quadratic"] = {r["subsystems"]: round(r["area"] / r["area_quadratic"], 3)
+                                    for r in done if r.get("area_quadratic")}
+    if args.compare_independent and done:
+        record = Path(args.out) / "largest_record.json"
+        record.parent.mkdir(parents=True, exist_ok=True)
+        record.write_text(json.dumps(done[-1]))
+        cmd = [sys.executable, __file__, "--compare-record", str(record), "--compare-independent",
+               str(args.compare_independent), "--seed", str(args.seed), "--out", args.out]
+        cmd += ["--jobs", str(args.jobs)] if args.jobs else []
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+        line = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else ""
+        out["independent_comparison"] = json.loads(line) if line.startswith("{") else {
+            "error": (proc.stderr.strip().splitlines() or ["no output"])[-1]}
+        print(f"independent comparison: {out['independent_comparison']}", file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 30, 100])
@@ -98,14 +134,31 @@ def main(argv=None) -> int:
     ap.add_argument("--density", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=None, help="local worker processes (default: the model's)")
     ap.add_argument("--dask", type=int, default=0, help="verify through a LocalCluster of this many workers")
-    ap.add_argument("--budget-s", type=float, default=900.0, help="give up on a size after this long")
+    ap.add_argument("--budget-s", type=float, help="give up on a size after this long (default 900 s, 2400 s "
+                                                    "with --neural)")
     ap.add_argument("--profile", help="write cProfile stats per size into this directory")
     ap.add_argument("--tracemalloc", action="store_true", help="also measure the Python heap peak (slower)")
     ap.add_argument("--out", default="/tmp/cvnl_scale", help="work directory")
+    ap.add_argument("--neural", action="store_true", help="neural candidates, trained, in all three steps")
+    ap.add_argument("--independent", action="store_true", help="--neural: no warm starts between instances")
+    ap.add_argument("--compare-independent", type=int, default=0, metavar="K",
+                    help="--neural: retrain K sampled subsystems of the largest size from scratch")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # child mode
+    ap.add_argument("--compare-record", help=argparse.SUPPRESS)  # child mode of --compare-independent
     args = ap.parse_args(argv)
+    if args.budget_s is None:
+        args.budget_s = 2400.0 if args.neural else 900.0
+    if args.compare_record:
+        from scale_neural import compare_independent
+        large = json.loads(Path(args.compare_record).read_text())
+        print(json.dumps(compare_independent(large, args.compare_independent, args.seed, args.out, args.jobs)))
+        return 0
     if args.one:
-        print(json.dumps(run_one(args)))
+        if args.neural:
+            from scale_neural import run_one_neural
+            print(json.dumps(run_one_neural(args)))
+        else:
+            print(json.dumps(run_one(args)))
         return 0
     sizes = []
     for n in args.sizes:
@@ -114,6 +167,8 @@ def main(argv=None) -> int:
         cmd += ["--jobs", str(args.jobs)] if args.jobs else []
         cmd += ["--profile", args.profile] if args.profile else []
         cmd += ["--tracemalloc"] if args.tracemalloc else []
+        cmd += ["--neural"] if args.neural else []
+        cmd += ["--independent"] if args.independent else []
         t0 = time.perf_counter()
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.budget_s, cwd=REPO,
@@ -124,9 +179,12 @@ def main(argv=None) -> int:
         except subprocess.TimeoutExpired:
             rec = {"subsystems": n, "timed_out": True, "wall_s": round(time.perf_counter() - t0, 1)}
         sizes.append(rec)
-        print(f"N={n}: " + ", ".join(f"{k}={v}" for k, v in rec.items() if k != "timings"), file=sys.stderr,
+        print(f"N={n}: " + ", ".join(f"{k}={v}" for k, v in rec.items() if k not in BULKY), file=sys.stderr,
               flush=True)
-    summary = {"sizes": sizes, "cores": os.cpu_count(), "load_avg_1m_end": round(os.getloadavg()[0], 2)}
+    summary = {"sizes": [{k: v for k, v in r.items() if k not in BULKY} for r in sizes],
+               "cores": os.cpu_count(), "load_avg_1m_end": round(os.getloadavg()[0], 2)}
+    if args.neural:
+        summary.update(_neural_summary(args, sizes))
     per = {r["subsystems"]: r.get("wall_per_coupling_s") for r in sizes if r.get("wall_per_coupling_s")}
     if len(per) >= 2:
         lo, hi = min(per), max(per)

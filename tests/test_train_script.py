@@ -29,7 +29,8 @@ def _events(proc):
 
 
 def test_standalone_one_epoch_and_weights_only_load(tmp_path):
-    jobs = emit_training_scripts(vdp10_tiny(), tmp_path)
+    # trained from scratch: with warm starts, S5/S6 would start from a neighbour's net (test_amortise.py)
+    jobs = emit_training_scripts(vdp10_tiny(), tmp_path, amortised=False)
     job = next(j for j in jobs if j.subsystems == ["S5", "S6"])
     proc = _run(job.script, tmp_path / "w", "--epochs", "1")
     assert proc.returncode == 0, proc.stderr

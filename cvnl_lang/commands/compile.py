@@ -17,6 +17,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("-o", "--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--levels", metavar="LEVELS.json", default=None,
                         help="fixed levels to check instead of searching (LEVELS.json shape)")
+    parser.add_argument("--no-amortise", action="store_true",
+                        help="train every instance of a template from scratch (default: instances after the "
+                             "first fine-tune from a trained neighbour)")
 
 
 def load_levels(path: str, system) -> dict:
@@ -51,7 +54,7 @@ def further_outputs(ir, out_dir: Path, args) -> None:
     write_casadi_functions(ir, der, Path(out_dir) / "casadi")
     if any(ly.kind == "neural" for ly in ir.lyapunov):
         from cvnl_lang.compiler.backends.training.emit import emit_training_scripts
-        jobs = emit_training_scripts(ir, out_dir)
+        jobs = emit_training_scripts(ir, out_dir, amortised=not getattr(args, "no_amortise", False))
         print(f"wrote {len(jobs)} training script(s) under {out_dir / 'train'}", file=sys.stderr)
 
 

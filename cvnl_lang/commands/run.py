@@ -13,6 +13,9 @@ def add_arguments(p):
     p.add_argument("--epochs", type=int, help="override training epochs (smoke runs)")
     p.add_argument("--collocation", type=int, help="override collocation points")
     p.add_argument("--data", type=int, help="override data points")
+    p.add_argument("--no-amortise", action="store_true",
+                   help="train every instance of a template from scratch (default: instances after the "
+                        "first fine-tune from a trained neighbour)")
     p.add_argument("--search", choices=["uniform", "per_subsystem", "both"])
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true")
@@ -41,7 +44,7 @@ def run(args) -> int:
         from cvnl_lang.train.runner import train_all
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
         train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True,
-                  executor=executor)
+                  executor=executor, amortised=not args.no_amortise)
     rc = verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
                       plots=not args.no_plots, estimates=not args.no_estimates, ir=ir, jobs=args.jobs,
                       fallback_jobs=machine_jobs(), executor=executor).exit_code

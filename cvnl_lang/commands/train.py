@@ -19,6 +19,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--collocation", type=int, help="override the collocation points per epoch")
     parser.add_argument("--data", type=int, help="override the number of trajectory data points")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-amortise", action="store_true",
+                        help="train every instance of a template from scratch (default: instances after the "
+                             "first fine-tune from a trained neighbour)")
     parser.add_argument("--json", action="store_true", help="print {subsystem: weights path} as JSON")
     parser.add_argument("--scheduler", help="run the training scripts as tasks of a Dask cluster at this address "
                                             "(tcp://HOST:PORT; its workers must share this file system)")
@@ -41,7 +44,7 @@ def run(args) -> int:
         executor = DaskExecutor(args.scheduler)
     try:
         paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
-                          preset=args.preset, executor=executor)
+                          preset=args.preset, executor=executor, amortised=not args.no_amortise)
     finally:
         if executor is not None:
             executor.close()

@@ -4,7 +4,8 @@ Each distinct subsystem's script runs as its own process with one torch thread, 
 as JSON lines that drive a rich progress bar per subsystem and one overall. A job whose weights
 already carry its content hash is skipped; a killed job resumes from its last epoch checkpoint
 (the scripts keep it in WEIGHTS/.ckpt), because the scripts draw every epoch's points from a seed
-of their own.
+of their own. A job that warm-starts from another (amortise.py) waits for it; the cores a waiting
+job leaves free go to the restarts of the jobs that can run.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import os
 import subprocess
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 from cvnl_lang import interrupt
@@ -145,36 +146,85 @@ def _job_command(job: TrainingJob, weights_dir: Path, workers: int = 1) -> list[
             "--cache", str(weights_dir / ".cache"), "--workers", str(workers)]
 
 
-def workers_per_script(jobs: int, scripts: int) -> int:
-    """Processes each script may use for its restarts: the cores left over when there are fewer
-    scripts than jobs (one subsystem trains its restarts side by side; the weights are the same)."""
-    return max(1, int(jobs) // max(1, scripts))
+def _restarts(job: TrainingJob) -> int:
+    return max(1, int(job.settings["training"].get("restarts", 1)))
 
 
-def _run_on_cluster(todo, weights_dir: Path, progress: _Progress, log, executor) -> list[tuple[int, str]]:
-    """The stale jobs as tasks of a Dask cluster (``executor.run_commands``); progress is reported
-    when each finishes (its JSON lines come back with it)."""
-    results = executor.run_commands([(_job_command(job, weights_dir), THREAD_ENV) for job in todo])
-    out = []
-    for job, (rc, stdout, stderr) in zip(todo, results):
-        for line in stdout.splitlines():
-            _report_line(job, line, progress, log)
-        out.append((rc, stderr))
-    return out
+def _parent_failed(job: TrainingJob) -> tuple[int, str]:
+    return 1, f"not run: {job.name} starts from {job.parent}'s net, whose training failed"
+
+
+def _run_local(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, jobs: int
+               ) -> dict[str, tuple[int, str]]:
+    """The stale jobs on this machine, at most ``jobs`` processes at once; a job whose parent is
+    among them starts once the parent has finished (and not at all if it failed)."""
+    names = {j.name for j in todo}
+    pending, results, free = list(todo), {}, max(1, int(jobs))
+    running: dict = {}
+    with ThreadPoolExecutor(max_workers=free) as pool:
+        while pending or running:
+            for job in [j for j in pending if j.parent in names and j.parent in results and results[j.parent][0] != 0]:
+                pending.remove(job)
+                results[job.name] = _parent_failed(job)
+            ready = [j for j in pending if j.parent not in names or j.parent in results]
+            for i, job in enumerate(ready):
+                if free <= 0:
+                    break
+                workers = max(1, min(_restarts(job), free // (len(ready) - i)))
+                pending.remove(job)
+                free -= workers
+                running[pool.submit(_run_job, job, weights_dir, progress, log, workers)] = (job, workers)
+            if not running and not pending:  # the last ones were children of a failed job
+                break
+            if not running:  # cannot happen: parents come before children in a tree
+                raise RuntimeError(f"training jobs wait on one another: {[j.name for j in pending]}")
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                job, workers = running.pop(future)
+                free += workers
+                results[job.name] = future.result()
+    return results
+
+
+def _run_on_cluster(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, executor
+                    ) -> dict[str, tuple[int, str]]:
+    """The stale jobs as tasks of a Dask cluster (``executor.run_commands``), in waves: a job goes in
+    the wave after its parent's. Progress is reported when each finishes (its JSON lines come back
+    with it)."""
+    names = {j.name for j in todo}
+    pending, results = list(todo), {}
+    while pending:
+        wave = [j for j in pending if j.parent not in names or j.parent in results]
+        for job in wave:
+            pending.remove(job)
+        runnable = []
+        for job in wave:
+            if job.parent in results and results[job.parent][0] != 0:
+                results[job.name] = _parent_failed(job)
+            else:
+                runnable.append(job)
+        answers = executor.run_commands([(_job_command(job, weights_dir), THREAD_ENV) for job in runnable])
+        for job, (rc, stdout, stderr) in zip(runnable, answers):
+            for line in stdout.splitlines():
+                _report_line(job, line, progress, log)
+            results[job.name] = (rc, stderr)
+    return results
 
 
 def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, progress: bool = True,
-              preset: str | None = None, log: list | None = None, executor=None) -> dict[str, Path]:
+              preset: str | None = None, log: list | None = None, executor=None,
+              amortised: bool = True) -> dict[str, Path]:
     """Emit the scripts, run those whose weights are stale, and return {subsystem: weights .pt}.
 
     Weights land in OUT/weights/<subsystem>.pt (+ .json). ``log`` (a list) receives every
     progress event, ``{"event": "skipped", "job": ...}`` included, for callers and tests.
     ``executor`` (a DaskExecutor): the scripts run as tasks of its cluster instead of local processes.
+    ``amortised=False``: every instance of a template trains from scratch (no warm starts).
     """
     out_dir = Path(out_dir)
     weights_dir = out_dir / "weights"
     weights_dir.mkdir(parents=True, exist_ok=True)
-    planned = emit_training_scripts(ir, out_dir, preset=preset, overrides=overrides)
+    planned = emit_training_scripts(ir, out_dir, preset=preset, overrides=overrides, amortised=amortised)
     events = log if log is not None else []
     todo = []
     with _Progress(progress, planned) as bars:
@@ -186,12 +236,11 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
                 todo.append(job)
         failures: list[Diagnostic] = []
         if executor is not None and todo:
-            results = list(zip(todo, _run_on_cluster(todo, weights_dir, bars, events, executor)))
+            by_name = _run_on_cluster(todo, weights_dir, bars, events, executor)
         else:
-            workers = workers_per_script(jobs, len(todo))
-            with ThreadPoolExecutor(max_workers=max(1, int(jobs))) as pool:
-                results = list(zip(todo, pool.map(lambda j: _run_job(j, weights_dir, bars, events, workers), todo)))
-        for job, (rc, err) in results:
+            by_name = _run_local(todo, weights_dir, bars, events, jobs)
+        for job in todo:
+            rc, err = by_name[job.name]
             if rc != 0 or not job_is_current(job, weights_dir):
                 bars.update(job, {"event": "failed"})
                 tail = [l for l in err.strip().splitlines() if l.strip()][-3:]

@@ -3,7 +3,9 @@
 Subsystems that lower to the same equations (compared after renaming their states' subsystem
 away), the same box, parameters and effective training settings share one script and one
 training run; they are found by a content hash, so vdp10's two mu = 0.81 oscillators train once.
-The hash also covers the template's text, so a changed template retrains.
+The hash also covers the template's text, so a changed template retrains. Instances of one template
+with other parameters warm-start from one another (see amortise.py): such a job names its parent,
+and its script starts from the parent's weights.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cvnl_lang.compiler.backends.training import amortise
 from cvnl_lang.compiler.backends.training.presets import resolve
 from cvnl_lang.compiler.backends.training.torch_printer import TorchPrinter, local_names, number_text
 from cvnl_lang.compiler.ir import Num, SubsystemIR, SystemIR
@@ -34,11 +37,12 @@ class TrainingJob:
     subsystems: list[str]
     script: Path
     settings: dict[str, Any] = field(default_factory=dict)  # effective settings (see settings.resolve)
+    parent: str | None = None  # the job whose trained net this one starts from (amortise.py)
 
     def to_json(self, base: Path | None = None) -> dict:
         script = os.path.relpath(self.script, base) if base is not None else str(self.script)
         return {"name": self.name, "hash": self.hash, "subsystems": list(self.subsystems),
-                "script": script.replace(os.sep, "/"), "settings": self.settings}
+                "script": script.replace(os.sep, "/"), "settings": self.settings, "parent": self.parent}
 
 
 def _template():
@@ -111,11 +115,20 @@ def _neural_spec(ir: SystemIR, sub: SubsystemIR):
     return ir.lyapunov_for(sub.name, "neural")
 
 
-def plan_jobs(ir: SystemIR, *, preset: str | None = None, overrides: dict | None = None
-              ) -> list[tuple[str, str, list[str], dict]]:
-    """(name, hash, subsystems, settings) per distinct subsystem with a neural candidate, in model order."""
-    groups: dict[str, tuple[str, list[str], dict]] = {}
-    order: list[str] = []
+@dataclass
+class PlannedJob:
+    name: str
+    hash: str
+    subsystems: list[str]
+    settings: dict
+    parent: str | None = None
+
+
+def plan_training(ir: SystemIR, *, preset: str | None = None, overrides: dict | None = None,
+                  amortised: bool = True) -> list[PlannedJob]:
+    """One job per distinct subsystem with a neural candidate, in model order; with ``amortised``, the
+    instances of a template family after its first warm-start from a neighbour (amortise.py)."""
+    groups: dict[str, PlannedJob] = {}
     for sub in ir.subsystems:
         spec = _neural_spec(ir, sub)
         if spec is None:
@@ -123,13 +136,45 @@ def plan_jobs(ir: SystemIR, *, preset: str | None = None, overrides: dict | None
         settings = resolve(spec.settings, spec.span, preset=preset, overrides=overrides)
         digest, _ = _identity(sub, settings)
         if digest not in groups:
-            groups[digest] = (sub.name, [], settings)
-            order.append(digest)
-        groups[digest][1].append(sub.name)
-    return [(groups[h][0], h, groups[h][1], groups[h][2]) for h in order]
+            groups[digest] = PlannedJob(sub.name, digest, [], settings)
+        groups[digest].subsystems.append(sub.name)
+    jobs = list(groups.values())
+    if amortised:
+        _warm_start_families(ir, jobs)
+    return jobs
 
 
-def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest: str, settings: dict) -> str:
+def _warm_start_families(ir: SystemIR, jobs: list[PlannedJob]) -> None:
+    """Give every job of a family after its first a parent, fine-tuning settings and a hash that
+    covers the parent's."""
+    families: dict[str, list[PlannedJob]] = {}
+    for job in jobs:
+        key = amortise.family_key(ir.subsystem(job.name), job.settings)
+        if key is not None:
+            families.setdefault(key, []).append(job)
+    for members in families.values():
+        if len(members) < 2:
+            continue
+        order, parent = amortise.farthest_point_parents(
+            [amortise.parameter_vector(ir.subsystem(j.name)) for j in members])
+        for index in order[1:]:
+            job, source = members[index], members[parent[index]]
+            job.settings = amortise.warm_settings(job.settings)
+            own, _ = _identity(ir.subsystem(job.name), job.settings)
+            job.parent = source.name
+            job.hash = hashlib.sha256(f"{own}:warm-start:{source.hash}".encode()).hexdigest()
+
+
+def plan_jobs(ir: SystemIR, *, preset: str | None = None, overrides: dict | None = None,
+              amortised: bool = True) -> list[tuple[str, str, list[str], dict]]:
+    """(name, hash, subsystems, settings) per distinct subsystem with a neural candidate, in model order."""
+    return [(j.name, j.hash, j.subsystems, j.settings)
+            for j in plan_training(ir, preset=preset, overrides=overrides, amortised=amortised)]
+
+
+def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest: str, settings: dict,
+                  parent: tuple[str, str] | None = None) -> str:
+    """The script's text; ``parent`` = (name, hash) of the job whose weights it starts from."""
     dyn = _dynamics(sub)
     lo, hi, _, _ = _box(sub)
     dynamics_hash = hashlib.sha256(json.dumps({"states": sub.state_names, "lower": lo, "upper": hi,
@@ -142,6 +187,9 @@ def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest:
         "subsystems_literal": _literal(subsystems), "states_literal": _literal(sub.state_names),
         "lower_literal": "[" + ", ".join(lo) + "]", "upper_literal": "[" + ", ".join(hi) + "]",
         "hidden_literal": _literal(settings["hidden"]), "settings_literal": _literal(settings["training"]),
+        "init_from_literal": _literal(parent[0] if parent else None),
+        "init_from": parent[0] if parent else "",
+        "init_hash_literal": _literal(parent[1] if parent else None),
         **dyn,
     }
     return _template().render(**context)
@@ -152,20 +200,24 @@ def _atomic_write(path: Path, text: str) -> None:
 
 
 def emit_training_scripts(ir: SystemIR, out_dir: Path, *, preset: str | None = None,
-                          overrides: dict | None = None) -> list[TrainingJob]:
+                          overrides: dict | None = None, amortised: bool = True) -> list[TrainingJob]:
     """Write out_dir/train/<name>.py per distinct subsystem and out_dir/train/manifest.json.
 
     ``overrides`` (epochs/collocation/data) are baked into the scripts' settings, so a smoke
-    run is a different job (hash) from the real one.
+    run is a different job (hash) from the real one. ``amortised=False`` trains every instance of a
+    template from scratch.
     """
     out_dir = Path(out_dir)
     train_dir = out_dir / "train"
     jobs: list[TrainingJob] = []
-    for name, digest, subs, settings in plan_jobs(ir, preset=preset, overrides=overrides):
-        sub = ir.subsystem(name)
-        script = train_dir / f"{name}.py"
-        _atomic_write(script, render_script(ir, sub, subs, digest, settings))
-        jobs.append(TrainingJob(name, digest, subs, script, settings))
+    planned = plan_training(ir, preset=preset, overrides=overrides, amortised=amortised)
+    hashes = {j.name: j.hash for j in planned}
+    for job in planned:
+        sub = ir.subsystem(job.name)
+        script = train_dir / f"{job.name}.py"
+        parent = (job.parent, hashes[job.parent]) if job.parent else None
+        _atomic_write(script, render_script(ir, sub, job.subsystems, job.hash, job.settings, parent))
+        jobs.append(TrainingJob(job.name, job.hash, job.subsystems, script, job.settings, job.parent))
     manifest = {"network": ir.network, "jobs": [j.to_json(train_dir) for j in jobs],
                 "subsystems": {s: j.name for j in jobs for s in j.subsystems}}
     _atomic_write(train_dir / "manifest.json", json.dumps(manifest, indent=2, sort_keys=True) + "\n")

@@ -17,7 +17,11 @@ Resolution (the effective settings are written into each script and into its wei
   and on vdp10 the hinge raised the certified area of the weakest subsystems by 0.4-0.5. Two
   restarts from independent initialisations (run side by side with ``--workers 2``); the one whose
   grid-estimated isolated certified region is larger is kept (on vdp10 the certified area varies
-  by several percent between seeds, more than between the settings tried). Its budget keys
+  by several percent between seeds, more than between the settings tried). Instances of one
+  template after the first start from a trained neighbour and are fine-tuned for ``warm_epochs``
+  (15) epochs, ``warm_lbfgs_steps`` (500) L-BFGS steps, one restart (amortise.py): on vdp10 a
+  fine-tuning from the mu = 1.25 net reached the grid-estimated area of independent training at a
+  fifth of its CPU time. The paper preset trains every instance from scratch. Its budget keys
   (collocation, batch, epochs, lr, data) belong to that method, so the model's paper-style budget
   keys do not apply to it and are listed under ``"ignored"``; ``seed``, ``restarts`` and anything
   under ``training.fast`` do apply.
@@ -48,6 +52,12 @@ _COMMON: dict[str, Any] = {
     "score_floor": "0.05",       # ... by a grid estimate of the certified region, ignoring W below this
     "hinge_weight": "0",         # > 0: penalise grad W . f > -kappa Psi (1 - W) (fast preset)
     "hinge_kappa": "0.8",
+    # Warm starts (amortise.py): an instance of a template starts from a trained neighbour's net and
+    # is fine-tuned with these in place of epochs / lr / lbfgs_steps / restarts; 0 epochs: off.
+    "warm_epochs": 0,
+    "warm_lr": "1e-3",
+    "warm_lbfgs_steps": 500,
+    "warm_restarts": 1,
 }
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -57,7 +67,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "fast": {**_COMMON, "collocation": 32768, "data": 3000, "epochs": 60, "lr": "3e-3", "batch": 1024,
              "data_batch": 0, "boundary_batch": 256, "sampling": "resample", "schedule": "cosine",
              "lr_final": "1e-5", "lbfgs_steps": 1500, "lbfgs_points": 8192, "residual_origin_weight": "0.25",
-             "restarts": 2, "hinge_weight": "30"},
+             "restarts": 2, "hinge_weight": "30", "warm_epochs": 15},
 }
 # data_batch 0 = the whole data set in every step.
 
