@@ -97,7 +97,7 @@ def _decided(report: dict, cert: dict) -> int:
     return len(cert["obligations"])
 
 
-BULKY = ("timings", "isolated_neural_by_subsystem", "mu")
+BULKY = ("timings", "isolated_neural_by_subsystem", "mu", "warm_started_subsystems")
 
 
 def _neural_summary(args, sizes: list[dict]) -> dict:

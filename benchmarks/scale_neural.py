@@ -11,7 +11,7 @@ Per size N, in a fresh child process: a generated Van der Pol network with a neu
     peak_rss_mb (largest resident set of this process or any process it started: training scripts,
     their restarts, verification workers)
 
-``--compare-independent K`` then picks K subsystems of the largest size with distinct mu (seeded)
+``--compare-independent K`` then picks K warm-started subsystems of the largest size with distinct mu (seeded)
 and trains them again from scratch in an uncoupled K-subsystem network, so their isolated certified
 areas (the verifier's isolated(neural) step, the same procedure in both runs) can be set against
 the amortised nets' from the large run.
@@ -90,6 +90,7 @@ def run_one_neural(args) -> dict:
            "peak_rss_mb": _peak_rss_mb(), "jobs": jobs,
            "mode": "independent" if args.independent else "amortised"}
     rec["isolated_neural_by_subsystem"] = rows["isolated(neural)"]["area"]
+    rec["warm_started_subsystems"] = [n for j in run["manifest"]["jobs"] if j.get("parent") for n in j["subsystems"]]
     rec["mu"] = {s.name: s.params["mu"] for s in run["ir"].subsystems}
     return rec
 
@@ -101,9 +102,11 @@ def compare_independent(large: dict, k: int, seed: int, out_root: str, jobs: int
     torch.set_num_threads(1)
     from cvnl_lang.commands.verify import machine_jobs
 
-    by_mu: dict[str, str] = {}
+    by_mu: dict[str, str] = {}  # one subsystem per distinct mu, among the warm-started ones
+    warm = set(large["warm_started_subsystems"])
     for name, mu in sorted(large["mu"].items(), key=lambda kv: int(kv[0][1:])):
-        by_mu.setdefault(mu, name)
+        if name in warm:
+            by_mu.setdefault(mu, name)
     names = sorted(random.Random(f"cvnl-compare/{seed}").sample(sorted(by_mu.values()), min(k, len(by_mu))),
                    key=lambda s: int(s[1:]))
     mus = [large["mu"][s] for s in names]

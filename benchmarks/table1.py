@@ -5,10 +5,15 @@ levels, the paper-style uniform scale, the total certified area and the wall tim
 Ends with one JSON line of those figures.
 
     python benchmarks/table1.py [--configs d3:2x30,d4:2x30] [--weights-root DIR] [--jobs 2] [--no-train]
+                                [--coupling-rounds N] [--round-target certified|limit]
 
 Weights are trained once per architecture into WEIGHTS_ROOT/<arch>/ (the subsystems of the two
 densities are the same, so both densities share them); training time is reported separately and
-excluded from the pipeline time, as in the issue.
+excluded from the pipeline time, as in the issue. With ``--coupling-rounds N`` each configuration then
+runs up to N coupling-aware rounds (cvnl_lang/train/coupled.py: its nets fine-tuned for the
+interconnection, so they become the configuration's own); its figures gain the area of every round,
+the rounds' training and verification times, and ``final_verify_s``, the verification of the final
+certificate (the best round's nets; its answers come from the cache of that round's own run).
 """
 from __future__ import annotations
 
@@ -33,6 +38,24 @@ def with_arch(ir, hidden):
     return dataclasses.replace(ir, lyapunov=tuple(lys))
 
 
+def _coupling_rounds(args, ir, out: Path, wdir: Path) -> dict:
+    from cvnl_lang.train.coupled import run_rounds
+    from cvnl_lang.verify.run.job import verify_model
+
+    def verify(weights_dir):
+        return verify_model(None, out, weights=weights_dir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
+                            estimates=False).exit_code
+
+    history, best = run_rounds(ir, None, out, rounds=args.coupling_rounds, weights=wdir, jobs=args.jobs,
+                               verify=verify, options={"target": args.round_target}, progress=False)
+    t = time.perf_counter()
+    rc = verify(best.weights)
+    return {"exit": rc, "final_round": best.round, "final_verify_s": time.perf_counter() - t,
+            "train_s": sum(r.train_s for r in history), "verify_s": sum(r.verify_s for r in history),
+            "history": [{"round": r.round, "area": r.area, "result": r.result, "train_s": r.train_s,
+                         "verify_s": r.verify_s} for r in history]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--configs", default="d3:2x20,d3:2x30,d3:3x10,d4:2x20,d4:2x30,d4:3x10")
@@ -40,6 +63,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/table1")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--search", default="both")
+    ap.add_argument("--coupling-rounds", type=int, default=0)
+    ap.add_argument("--round-target", choices=["certified", "limit"], default="certified")
     ap.add_argument("--no-train", action="store_true",
                     help="verify with the nets already in WEIGHTS_ROOT's run_<arch>/weights, whatever their hash "
                          "(e.g. trained by an earlier template whose training code was the same)")
@@ -72,17 +97,27 @@ def main(argv=None) -> int:
         out = Path(args.out) / f"{density}_{arch}"
         t = time.perf_counter()
         rc = verify_model(None, out, weights=wdir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
-                          estimates=False).exit_code
+                          estimates=bool(args.coupling_rounds and args.round_target == "limit")).exit_code
         wall = time.perf_counter() - t
+        rounds = None
+        if args.coupling_rounds:
+            rounds = _coupling_rounds(args, ir, out, wdir)
+            rc = rounds.pop("exit")
         rep = json.loads((out / "report.json").read_text())
         steps = {r["step"]: {"ok": r.get("ok", True), "scale": r.get("scale"), "total_area": r.get("total_area"),
                              "wall_s": r.get("wall_s"), "levels": r.get("levels")} for r in rep["rows"]}
         fig = {"config": cfg, "exit": rc, "result": rep["result"], "total_area": rep["final_total_area"],
                "paper_area": PAPER_AREA[density][arch], "paper_scale": PAPER_SCALE[density][arch],
                "pipeline_wall_s": wall, "training_wall_s": trained.get(arch), "steps": steps}
+        if rounds is not None:
+            fig["rounds"] = rounds
         figures.append(fig)
         print(f"{cfg}: {rep['result']}, total certified area {rep['final_total_area']:.1f} "
               f"(paper {PAPER_AREA[density][arch]}), pipeline {wall:.0f} s")
+        if rounds is not None:
+            print("    rounds: " + ", ".join(f"{r['round']}: {r['area']:.1f}" for r in rounds["history"])
+                  + f"; final round {rounds['final_round']}, its verification {rounds['final_verify_s']:.0f} s, "
+                    f"rounds' training {rounds['train_s']:.0f} s + verification {rounds['verify_s']:.0f} s")
         for name, s in steps.items():
             sc = "–" if s["scale"] is None else f"{s['scale']:.3f}"
             ar = "–" if s["total_area"] is None else f"{s['total_area']:.1f}"

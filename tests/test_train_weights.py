@@ -103,3 +103,22 @@ def test_weights_for_subsystems_reports_every_problem(tmp_path):
     got = weights_for_subsystems(ir, tmp_path)
     assert sorted(got) == sorted(f"S{i}" for i in range(1, 11))
     assert got["S3"][0][0].shape == (30, 2)
+
+
+def test_a_net_both_as_pt_and_as_the_runs_npz_export_is_no_conflict(tmp_path):
+    """A run writes OUT/weights/<S>.npz beside the trained <S>.pt (the same net): verifying the run
+    directory again reads them; two different nets under one name stay an error (E326)."""
+    ir = vdp10(3)
+    for i, sub in enumerate(ir.subsystems):
+        layers = _layers([2, 30, 30, 1], seed=i)
+        save_weights(tmp_path / f"{sub.name}.pt", layers, {"hash": "h"})
+        as_float32 = [(np.float32(w), np.float32(b)) for w, b in layers]  # what the .pt holds
+        np.savez(tmp_path / f"{sub.name}.npz", **{f"{k}{j}": a for j, (w, b) in enumerate(as_float32)
+                                                   for k, a in (("W", w), ("b", b))})
+    loaded = weights_for_subsystems(ir, tmp_path)
+    assert sorted(loaded) == sorted(s.name for s in ir.subsystems)
+    other = _layers([2, 30, 30, 1], seed=99)
+    np.savez(tmp_path / "S3.npz", **{f"{k}{j}": a for j, (w, b) in enumerate(other) for k, a in (("W", w), ("b", b))})
+    with pytest.raises(ModelError) as err:
+        weights_for_subsystems(ir, tmp_path)
+    assert [d.code for d in err.value.diagnostics] == ["E326"] and "S3" in err.value.diagnostics[0].message

@@ -16,6 +16,12 @@ def add_arguments(p):
     p.add_argument("--no-amortise", action="store_true",
                    help="train every instance of a template from scratch (default: instances after the "
                         "first fine-tune from a trained neighbour)")
+    p.add_argument("--coupling-rounds", type=int, default=0, metavar="N",
+                   help="then up to N rounds of coupling-aware fine-tuning, each verified (train/coupled.py); "
+                        "the certificate is the best round's")
+    p.add_argument("--round-target", choices=["certified", "limit"], default="certified",
+                   help="the neighbours' sets the first round trains against: their certified sets, or the "
+                        "report's estimated compositional limit where it has one")
     p.add_argument("--search", choices=["uniform", "per_subsystem", "both"])
     p.add_argument("--timeout", type=float, help="per-obligation time limit in seconds")
     p.add_argument("--no-plots", action="store_true")
@@ -45,12 +51,37 @@ def run(args) -> int:
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
         train_all(ir, out, jobs=args.jobs or machine_jobs(), overrides=overrides or None, progress=True,
                   executor=executor, amortised=not args.no_amortise)
-    rc = verify_model(Path(args.model), out, weights=weights, search=args.search, timeout=args.timeout,
-                      plots=not args.no_plots, estimates=not args.no_estimates, ir=ir, jobs=args.jobs,
-                      fallback_jobs=machine_jobs(), executor=executor).exit_code
+
+    def verify(weights_dir, final=True, estimates=None):
+        estimates = final if estimates is None else estimates
+        return verify_model(Path(args.model), out, weights=weights_dir, search=args.search, timeout=args.timeout,
+                            plots=final and not args.no_plots, estimates=estimates and not args.no_estimates, ir=ir,
+                            jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor).exit_code
+
+    rounds = args.coupling_rounds if wants_neural else 0
+    # before coupling-aware rounds: no plots, but the estimates (the first round may aim at their limit)
+    rc = verify(weights, final=not rounds, estimates=True)
+    if rounds:
+        rc = _coupling_rounds(args, ir, out, weights or out / "weights", verify, executor)
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())
     return rc
+
+
+def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor) -> int:
+    import sys
+    from cvnl_lang.commands.verify import machine_jobs
+    from cvnl_lang.train.coupled import run_rounds
+    history, best = run_rounds(ir, Path(args.model), out, rounds=args.coupling_rounds, weights=weights,
+                               jobs=args.jobs or machine_jobs(), executor=executor,
+                               verify=lambda wdir: verify(wdir, final=False),
+                               options={"target": args.round_target})
+    for r in history:
+        print(f"round {r.round}: {r.result}, area {r.area:.2f}"
+              + (f" (fine-tuning {r.train_s:.0f} s, verification {r.verify_s:.0f} s)" if r.round else ""),
+              file=sys.stderr)
+    print(f"final certificate: round {best.round} (nets in {best.weights})", file=sys.stderr)
+    return verify(best.weights, final=True)
 
 
 def resume_hint(args) -> str:

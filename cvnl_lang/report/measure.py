@@ -114,3 +114,33 @@ def sublevel_measure(cand, sub, level, shape=DEFAULT_GRID) -> Measure:
 
 def measure_table(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> dict[str, Measure]:
     return {n: sublevel_measure(ctx.candidates[kind][n], ctx.ir.subsystem(n), levels.get(n), shape) for n in levels}
+
+
+class MeasureBook:
+    """The measures a report asks for, computed candidate by candidate: every level asked of one
+    (kind, subsystem) is measured while that candidate's grid is in the cache, so each grid is
+    computed once even when a large network's grids do not all fit in the cache (asked row by row,
+    a 100-subsystem neural run recomputed every grid once per row). The values are those of
+    ``measure_table``: the same grids, only in another order."""
+
+    def __init__(self, ctx, shape=DEFAULT_GRID):
+        self.ctx, self.shape = ctx, shape
+        self.asked: dict[tuple[str, str], list] = {}
+        self.done: dict[tuple[str, str, object], Measure] = {}
+
+    def ask(self, kind: str, levels: dict) -> None:
+        for n, level in levels.items():
+            self.asked.setdefault((kind, n), []).append(level)
+
+    def measure(self) -> None:
+        for (kind, n), levels in self.asked.items():
+            cand, sub = self.ctx.candidates[kind][n], self.ctx.ir.subsystem(n)
+            for level in levels:
+                if (kind, n, level) not in self.done:
+                    self.done[(kind, n, level)] = sublevel_measure(cand, sub, level, self.shape)
+
+    def table(self, kind: str, levels: dict) -> dict[str, Measure]:
+        return {n: self.done[(kind, n, level)] for n, level in levels.items()}
+
+    def areas(self, kind: str, levels: dict) -> dict[str, float]:
+        return {n: m.value for n, m in self.table(kind, levels).items()}

@@ -9,20 +9,43 @@ import json
 from pathlib import Path
 
 from cvnl_lang.fsutil import atomic_write_text
-from cvnl_lang.report.area import area_table
-from cvnl_lang.report.measure import measure_name, measure_table
+from cvnl_lang.report.measure import MeasureBook, measure_name
 
 
 def _lv(x):
     return None if x is None else float(x)
 
 
+def _measured_kind(st) -> str:
+    kind = "quadratic" if st.name == "local" or "quadratic" in st.name else st.name[6:].split(")")[0]
+    return "polynomial" if kind == "sos" else kind
+
+
+def _ask_measures(ctx, outcome, names) -> MeasureBook:
+    """Every measure the rows and the final region need, measured candidate by candidate."""
+    book = MeasureBook(ctx)
+    for kind, per in outcome.isolated.items():
+        if kind in ctx.candidates:
+            book.ask(kind, {n: per[n].outer for n in names if per[n].ok})
+    for st in outcome.steps:
+        kind = _measured_kind(st)
+        if st.name == "local" and st.ok:  # P(p) uses the quadratic candidate
+            book.ask("quadratic", st.levels)
+        elif st.ok and st.levels and kind in ctx.candidates:
+            book.ask(kind, st.levels)
+    for n, r in outcome.region.items():
+        book.ask(r["candidate"], {n: r["level"]})
+    book.measure()
+    return book
+
+
 def build_report(ctx, outcome, *, estimates: bool = True) -> dict:
     names = [s.name for s in ctx.ir.subsystems]
+    book = _ask_measures(ctx, outcome, names)
     rows = []
     for kind, per in outcome.isolated.items():
         outer = {n: per[n].outer for n in names if per[n].ok}
-        areas = area_table(ctx, kind, outer) if kind in ctx.candidates else {}
+        areas = book.areas(kind, outer) if kind in ctx.candidates else {}
         if kind == "polynomial":
             claimed = {n: _lv(ctx.candidates[kind][n].data.get("claimed_level")) for n in names}
             if any(v is not None for v in claimed.values()):
@@ -34,11 +57,10 @@ def build_report(ctx, outcome, *, estimates: bool = True) -> dict:
                      "area": areas, "total_area": sum(areas.values()) if areas else None,
                      "wall_s": outcome.timings.get("isolated")})
     for st in outcome.steps:
-        kind = "quadratic" if st.name == "local" or "quadratic" in st.name else st.name[6:].split(")")[0]
-        kind = "polynomial" if kind == "sos" else kind
-        areas = area_table(ctx, kind, st.levels) if (st.ok and st.levels and kind in ctx.candidates) else {}
+        kind = _measured_kind(st)
+        areas = book.areas(kind, st.levels) if (st.ok and st.levels and kind in ctx.candidates) else {}
         if st.name == "local" and st.ok:  # P(p) uses the quadratic candidate
-            areas = area_table(ctx, "quadratic", st.levels)
+            areas = book.areas("quadratic", st.levels)
         rows.append({"step": st.name, "ok": st.ok, "scale": _lv(st.scale),
                      "levels": {n: _lv(v) for n, v in (st.levels or {}).items()},
                      "area": areas, "total_area": sum(areas.values()) if areas else 0.0,
@@ -48,7 +70,7 @@ def build_report(ctx, outcome, *, estimates: bool = True) -> dict:
     final = {n: {"candidate": r["candidate"], "level": _lv(r["level"])} for n, r in outcome.region.items()}
     final_measures = {}
     for n, r in outcome.region.items():
-        final_measures.update(measure_table(ctx, r["candidate"], {n: r["level"]}))
+        final_measures.update(book.table(r["candidate"], {n: r["level"]}))
     final_area = {n: m.value for n, m in final_measures.items()}
     dims = {s.name: len(s.states) for s in ctx.ir.subsystems}
     rep = {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,

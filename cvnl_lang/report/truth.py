@@ -186,6 +186,20 @@ def _mask_measure(axes, mask) -> float:
     return float(w[mask.ravel()].sum())
 
 
+def _mask_box(axes, mask) -> dict | None:
+    """The bounding box of the grid set ``mask`` grown by one grid step (within the axes' range):
+    {"lower": [...], "upper": [...]}, or None for an empty set."""
+    grid = np.asarray(mask).reshape([len(a) for a in axes])
+    if not grid.any():
+        return None
+    lower, upper = [], []
+    for k, a in enumerate(axes):
+        hit = np.nonzero(grid.any(axis=tuple(i for i in range(len(axes)) if i != k)))[0]
+        lower.append(float(a[max(hit[0] - 1, 0)]))
+        upper.append(float(a[min(hit[-1] + 1, len(a) - 1)]))
+    return {"lower": lower, "upper": upper}
+
+
 def _coupling(cd, tsyms, ssyms):
     call = _lambdify_rows(list(tsyms) + list(ssyms), cd.G)
     dt = len(tsyms)
@@ -364,7 +378,7 @@ def _limit(ctx, names, subs, iso, out, t0: float) -> None:
         axes = lim[n][0]
         out[n]["limit"] = {"value": _mask_measure(axes, S[n]),
                            "grid": " x ".join(str(len(a)) for a in axes), "rounds": rounds,
-                           "settled": settled}
+                           "settled": settled, "box": _mask_box(axes, S[n])}
         out[n]["_limit_mask"] = (axes, S[n])
 
 

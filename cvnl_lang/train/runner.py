@@ -113,11 +113,12 @@ def _report_line(job: TrainingJob, line: str, progress: _Progress, log) -> None:
     progress.update(job, event)
 
 
-def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, workers: int = 1) -> tuple[int, str]:
+def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, workers: int = 1,
+             cache_dir: Path | None = None) -> tuple[int, str]:
     stopped_by = interrupt.is_interrupted()
     if stopped_by:  # a job still queued when the command was stopped: do not start it
         return 128 + stopped_by, "interrupted"
-    cmd = _job_command(job, weights_dir, workers)
+    cmd = _job_command(job, weights_dir, workers, cache_dir)
     env = dict(os.environ, **THREAD_ENV)
     # The script dies with this thread (which waits for it) even on kill -9 of cvnlc; on SIGTERM or
     # Ctrl-C of cvnlc it is terminated, keeping the checkpoint of its last finished epoch for a resume.
@@ -141,9 +142,9 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, work
     return rc, "".join(stderr_chunks)
 
 
-def _job_command(job: TrainingJob, weights_dir: Path, workers: int = 1) -> list[str]:
+def _job_command(job: TrainingJob, weights_dir: Path, workers: int = 1, cache_dir: Path | None = None) -> list[str]:
     return [sys.executable, str(job.script), "--out", str(weights_dir), "--progress", "jsonl",
-            "--cache", str(weights_dir / ".cache"), "--workers", str(workers)]
+            "--cache", str(cache_dir or weights_dir / ".cache"), "--workers", str(workers), *job.args]
 
 
 def _restarts(job: TrainingJob) -> int:
@@ -154,8 +155,8 @@ def _parent_failed(job: TrainingJob) -> tuple[int, str]:
     return 1, f"not run: {job.name} starts from {job.parent}'s net, whose training failed"
 
 
-def _run_local(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, jobs: int
-               ) -> dict[str, tuple[int, str]]:
+def _run_local(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, jobs: int,
+               cache_dir: Path | None = None) -> dict[str, tuple[int, str]]:
     """The stale jobs on this machine, at most ``jobs`` processes at once; a job whose parent is
     among them starts once the parent has finished (and not at all if it failed)."""
     names = {j.name for j in todo}
@@ -173,7 +174,7 @@ def _run_local(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, 
                 workers = max(1, min(_restarts(job), free // (len(ready) - i)))
                 pending.remove(job)
                 free -= workers
-                running[pool.submit(_run_job, job, weights_dir, progress, log, workers)] = (job, workers)
+                running[pool.submit(_run_job, job, weights_dir, progress, log, workers, cache_dir)] = (job, workers)
             if not running and not pending:  # the last ones were children of a failed job
                 break
             if not running:  # cannot happen: parents come before children in a tree
@@ -186,8 +187,8 @@ def _run_local(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, 
     return results
 
 
-def _run_on_cluster(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, executor
-                    ) -> dict[str, tuple[int, str]]:
+def _run_on_cluster(todo: list[TrainingJob], weights_dir: Path, progress: _Progress, log, executor,
+                    cache_dir: Path | None = None) -> dict[str, tuple[int, str]]:
     """The stale jobs as tasks of a Dask cluster (``executor.run_commands``), in waves: a job goes in
     the wave after its parent's. Progress is reported when each finishes (its JSON lines come back
     with it)."""
@@ -203,7 +204,8 @@ def _run_on_cluster(todo: list[TrainingJob], weights_dir: Path, progress: _Progr
                 results[job.name] = _parent_failed(job)
             else:
                 runnable.append(job)
-        answers = executor.run_commands([(_job_command(job, weights_dir), THREAD_ENV) for job in runnable])
+        answers = executor.run_commands([(_job_command(job, weights_dir, 1, cache_dir), THREAD_ENV)
+                                         for job in runnable])
         for job, (rc, stdout, stderr) in zip(runnable, answers):
             for line in stdout.splitlines():
                 _report_line(job, line, progress, log)
@@ -223,8 +225,17 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
     """
     out_dir = Path(out_dir)
     weights_dir = out_dir / "weights"
-    weights_dir.mkdir(parents=True, exist_ok=True)
     planned = emit_training_scripts(ir, out_dir, preset=preset, overrides=overrides, amortised=amortised)
+    run_jobs(planned, weights_dir, jobs=jobs, progress=progress, log=log, executor=executor)
+    return {sub: weights_dir / f"{sub}.pt" for job in planned for sub in job.subsystems}
+
+
+def run_jobs(planned: list[TrainingJob], weights_dir: Path, *, jobs: int = 2, progress: bool = True,
+             log: list | None = None, executor=None, cache_dir: Path | None = None) -> None:
+    """Run the jobs whose weights in ``weights_dir`` are stale (a child after its parent); raises a
+    ModelError naming every job that failed."""
+    weights_dir = Path(weights_dir)
+    weights_dir.mkdir(parents=True, exist_ok=True)
     events = log if log is not None else []
     todo = []
     with _Progress(progress, planned) as bars:
@@ -236,9 +247,9 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
                 todo.append(job)
         failures: list[Diagnostic] = []
         if executor is not None and todo:
-            by_name = _run_on_cluster(todo, weights_dir, bars, events, executor)
+            by_name = _run_on_cluster(todo, weights_dir, bars, events, executor, cache_dir)
         else:
-            by_name = _run_local(todo, weights_dir, bars, events, jobs)
+            by_name = _run_local(todo, weights_dir, bars, events, jobs, cache_dir)
         for job in todo:
             rc, err = by_name[job.name]
             if rc != 0 or not job_is_current(job, weights_dir):
@@ -248,4 +259,3 @@ def train_all(ir, out_dir: Path, jobs: int = 2, overrides: dict | None = None, p
                                            notes=tuple(tail) + (f"script: {job.script}",)))
     if failures:
         raise ModelError(failures)
-    return {sub: weights_dir / f"{sub}.pt" for job in planned for sub in job.subsystems}

@@ -190,17 +190,28 @@ def weights_for_subsystems(ir, weights_dir: Path) -> dict[str, Layers]:
             diags.append(Diagnostic("E325", f"no weights for {sub.name}: neither {candidates[0]} nor {candidates[1]} exists",
                                     span, hint="train with `cvnlc train`, or put <subsystem>.pt / .npz there"))
             continue
-        if len(found) == 2:
-            diags.append(Diagnostic("E326", f"both {found[0].name} and {found[1].name} exist for {sub.name}; "
-                                            "keep one", span))
-            continue
         try:
-            out[sub.name] = load_weights(found[0], hidden or None, sub.dim, span)
+            layers = [load_weights(f, hidden or None, sub.dim, span) for f in found]
         except ModelError as e:
             diags.extend(e.diagnostics)
+            continue
+        # a run exports the nets it verified as OUT/weights/<S>.npz beside the trained .pt: the same
+        # net twice is no conflict (verifying the run directory again must work); two nets are
+        if len(layers) == 2 and not _same_layers(*layers):
+            diags.append(Diagnostic("E326", f"both {found[0].name} and {found[1].name} exist for {sub.name} and "
+                                            "hold different nets; keep one", span))
+            continue
+        out[sub.name] = layers[0]
     if diags:
         raise ModelError(diags)
     return out
+
+
+def _same_layers(a: Layers, b: Layers) -> bool:
+    return len(a) == len(b) and all(np.array_equal(np.asarray(wa, dtype=np.float64), np.asarray(wb, dtype=np.float64))
+                                    and np.array_equal(np.asarray(ba, dtype=np.float64).reshape(-1),
+                                                       np.asarray(bb, dtype=np.float64).reshape(-1))
+                                    for (wa, ba), (wb, bb) in zip(a, b))
 
 
 def read_meta(path_pt: Path) -> dict | None:

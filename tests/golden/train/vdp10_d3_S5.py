@@ -30,7 +30,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash 3b04080f9114e4328e6bd59ccd17fc5eb7ae6d7ab72b1beb8b3ba8b3c33c5bb3.
+Content hash c7fd9f6a1b7f9858e9d4721a4e0a63ac6e6c8d5fae4f30a30c6d7eb9d020e791.
 """
 import argparse
 import hashlib
@@ -45,7 +45,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "3b04080f9114e4328e6bd59ccd17fc5eb7ae6d7ab72b1beb8b3ba8b3c33c5bb3"
+HASH = "c7fd9f6a1b7f9858e9d4721a4e0a63ac6e6c8d5fae4f30a30c6d7eb9d020e791"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -89,7 +89,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = '551f341e08dc8665977b0635fdb9a6a7f84fea80d24c64b14468ce08f802b103'
+INIT_HASH = 'd7cd110d5df146253b4098bba59cf23e327a7e825ca02ed3fad930d89bf8342f'
 
 
 def vector_field(x):
@@ -125,6 +125,58 @@ class ZubovNet(torch.nn.Module):
             h = torch.tanh(layer(h))
             t = (1 - h * h) * (t @ layer.weight.T)
         return self.final_layer(h)[:, 0], (t @ self.final_layer.weight.T)[:, 0]
+
+    def value_and_gradient(self, x):
+        """W(x) and grad W(x) of shape (N, n), pushing the n unit tangents through the layers."""
+        h = x
+        t = torch.eye(x.shape[1], dtype=x.dtype).expand(x.shape[0], -1, -1)
+        for layer in self.layers:
+            h = torch.tanh(layer(h))
+            t = (1 - h * h)[:, None, :] * (t @ layer.weight.T)
+        return self.final_layer(h)[:, 0], (t @ self.final_layer.weight.T)[..., 0]
+
+
+# Coupling-aware training (--couplings FILE): the terms G_ij(x_i, x_j) that enter this subsystem,
+# each a function of x (this subsystem's states) and s (one neighbour's), and the state they enter.
+# The residual then asks Zubov's decrease of grad W . (f + sum_j G_ij) at the worst of each
+# neighbour's sample states (the corners of its set's bounding box and points inside it).
+COUPLINGS = []
+COUPLING_SAMPLES = {}  # neighbour -> (S, n_j) tensor of its sample states, from --couplings
+
+
+def load_coupling_samples(path):
+    """--couplings FILE: {"sources": {name: {"lower": [...], "upper": [...]}}, "random": k}, the
+    bounding box of each neighbour's set; its samples are the box's corners, its centre and k
+    seeded uniform points."""
+    import itertools
+    with open(path, encoding="utf-8") as f:
+        data = json.load(f)
+    out = {}
+    for source in sorted({c[0] for c in COUPLINGS}):
+        box = data.get("sources", {}).get(source)
+        if box is None:
+            sys.exit(f"{NAME}: {path} gives no set for the neighbour {source}")
+        lo = torch.tensor([float(v) for v in box["lower"]], dtype=torch.float64)
+        hi = torch.tensor([float(v) for v in box["upper"]], dtype=torch.float64)
+        if lo.shape != hi.shape or not bool((lo <= hi).all()):
+            sys.exit(f"{NAME}: {path}: the box of {source} is not a box (lower {box['lower']}, upper {box['upper']})")
+        corners = torch.tensor(list(itertools.product(*zip(lo.tolist(), hi.tolist()))), dtype=torch.float64)
+        u = torch.rand(int(data.get("random", 8)), lo.shape[0], generator=generator("coupling", source),
+                       dtype=torch.float64)
+        out[source] = torch.cat([corners, ((lo + hi) / 2)[None, :], lo + (hi - lo) * u]).float()
+    return out
+
+
+def coupling_sup(x, grad):
+    """Per point, sum over the couplings of the largest grad W . G_ij(x, s) over the samples s of
+    the neighbour (each term its own worst case: an upper bound of the joint one)."""
+    total = torch.zeros(x.shape[0], dtype=x.dtype)
+    for source, index, term in COUPLINGS:
+        s = COUPLING_SAMPLES[source].to(x.dtype)
+        g = torch.broadcast_to(torch.as_tensor(term(x[:, None, :], s[None, :, :]), dtype=x.dtype),
+                               (x.shape[0], s.shape[0]))
+        total = total + (grad[:, index, None] * g).amax(dim=1)
+    return total
 
 
 def generator(*parts, restart=0):
@@ -230,7 +282,11 @@ class Losses:
         self.w_r, self.w_b, self.w_d = float(w["residual"]), float(w["boundary"]), float(w["data"])
 
     def residual(self, net, x, weighted=False):
-        w, lie = net.value_and_lie_derivative(x, vector_field(x))
+        if COUPLING_SAMPLES:
+            w, grad = net.value_and_gradient(x)
+            lie = (grad * vector_field(x)).sum(dim=1) + coupling_sup(x, grad)
+        else:
+            w, lie = net.value_and_lie_derivative(x, vector_field(x))
         s = (x * x).sum(dim=1)
         psi = ALPHA * s
         if PSI == "alpha_one_plus_w":
@@ -420,13 +476,16 @@ def prepare(cache_dir):
     return p, Losses(p), xd.float(), wd.float()
 
 
-def restart_worker(settings, restarts, ckpt_dir, cache_dir, identity, events, init_path=None):
+def restart_worker(settings, restarts, ckpt_dir, cache_dir, identity, events, init_path=None,
+                   couplings_path=None):
     """A worker process (--workers > 1): trains the given restarts one after another and sends
     ("epoch", k, epoch, means), then ("exit", cpu seconds) or ("error", text), to the parent."""
     try:
         SETTINGS.clear()
         SETTINGS.update(settings)  # the parent's, command-line overrides included
         torch.set_num_threads(1)
+        if couplings_path:
+            COUPLING_SAMPLES.update(load_coupling_samples(couplings_path))
         _, losses, xd, wd = prepare(cache_dir)
         init = load_init(init_path) if init_path else None
         for k in restarts:
@@ -439,7 +498,7 @@ def restart_worker(settings, restarts, ckpt_dir, cache_dir, identity, events, in
         events.put(("error", traceback.format_exc()))
 
 
-def run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch, init_path=None):
+def run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch, init_path=None, couplings_path=None):
     """The restarts in ``todo`` spread over ``workers`` processes; returns their CPU seconds."""
     import multiprocessing
     import queue as queue_module
@@ -448,7 +507,8 @@ def run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch, init_pa
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     events = mp.Queue()
     procs = [mp.Process(target=restart_worker, args=(dict(SETTINGS), todo[i::workers], ckpt_dir, cache_dir,
-                                                      identity, events, init_path), daemon=True) for i in range(workers)]
+                                                      identity, events, init_path, couplings_path), daemon=True)
+             for i in range(workers)]
     for proc in procs:
         proc.start()
     cpu, exited = 0.0, 0
@@ -504,6 +564,8 @@ def main(argv=None):
     ap.add_argument("--progress", choices=["text", "jsonl"], default="text")
     ap.add_argument("--cache", help="data cache directory (default OUT/.cache)")
     ap.add_argument("--init", help="start the first restart from this state_dict (.pt) of the same architecture")
+    ap.add_argument("--couplings", help="coupling-aware training: a JSON file of the neighbours' sets (see "
+                                        "load_coupling_samples)")
     ap.add_argument("--stop-after-epoch", type=int, help=argparse.SUPPRESS)  # tests: simulate a killed run
     args = ap.parse_args(argv)
     overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
@@ -533,8 +595,16 @@ def main(argv=None):
         init_path = default_init(out)
     init = load_init(init_path) if init_path else None
     init_digest = hashlib.sha256(open(init_path, "rb").read()).hexdigest() if init_path else None
-    # a checkpoint belongs to these settings and to this starting net
-    identity = json.dumps({"hash": HASH, "settings": SETTINGS, "init": init_digest}, sort_keys=True)
+    couplings_path = os.path.abspath(args.couplings) if args.couplings else None
+    couplings_digest = None
+    if couplings_path:
+        if not COUPLINGS:
+            sys.exit(f"{NAME}: --couplings given, but this script was generated without couplings")
+        COUPLING_SAMPLES.update(load_coupling_samples(couplings_path))
+        couplings_digest = hashlib.sha256(open(couplings_path, "rb").read()).hexdigest()
+    # a checkpoint belongs to these settings, this starting net and these neighbours' sets
+    identity = json.dumps({"hash": HASH, "settings": SETTINGS, "init": init_digest, "couplings": couplings_digest},
+                          sort_keys=True)
     paths = [restart_checkpoint(ckpt_dir, k) for k in range(restarts)]
     resumed = [load_checkpoint(path, identity) for path in paths]
     progress = {k: int(ck["epoch"]) if ck is not None else 0 for k, ck in enumerate(resumed)}
@@ -556,7 +626,7 @@ def main(argv=None):
     workers = min(args.workers, len(todo))
     worker_cpu = 0.0
     if workers > 1 and args.stop_after_epoch is None:
-        worker_cpu = run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch, init_path)
+        worker_cpu = run_parallel(todo, workers, ckpt_dir, cache_dir, identity, on_epoch, init_path, couplings_path)
     else:
         for k in todo:
             if train_restart(k, losses, xd, wd, paths[k], identity, resumed[k], on_epoch, init) is None:
@@ -589,6 +659,8 @@ def main(argv=None):
             "settings": SETTINGS, "overrides": overrides, "final_losses": final,
             "restarts": {"chosen": chosen, "estimates": scores},
             "init": {"file": os.path.basename(init_path), "sha256": init_digest} if init_path else None,
+            "couplings": {"file": os.path.basename(couplings_path), "sha256": couplings_digest}
+            if couplings_path else None,
             "history": {"columns": ["loss", "residual", "boundary", "data"], "epochs": history},
             "seconds": time.time() - started, "workers": max(1, workers),
             # this run's own CPU time and its workers' (a resumed run counts only what it did)

@@ -38,6 +38,7 @@ class TrainingJob:
     script: Path
     settings: dict[str, Any] = field(default_factory=dict)  # effective settings (see settings.resolve)
     parent: str | None = None  # the job whose trained net this one starts from (amortise.py)
+    args: tuple[str, ...] = ()  # more command-line arguments of the script (coupling-aware rounds)
 
     def to_json(self, base: Path | None = None) -> dict:
         script = os.path.relpath(self.script, base) if base is not None else str(self.script)
@@ -172,9 +173,24 @@ def plan_jobs(ir: SystemIR, *, preset: str | None = None, overrides: dict | None
             for j in plan_training(ir, preset=preset, overrides=overrides, amortised=amortised)]
 
 
+def coupling_terms(ir: SystemIR, sub: SubsystemIR) -> list[dict[str, Any]]:
+    """The couplings into ``sub`` as the template prints them (coupling-aware scripts)."""
+    from cvnl_lang.compiler.backends.training.torch_printer import CouplingPrinter
+    out = []
+    for c in ir.couplings:
+        if c.target != sub.name:
+            continue
+        source = ir.subsystem(c.source)
+        out.append({"source_literal": _literal(c.source), "index": sub.state_names.index(c.state),
+                    "expr": CouplingPrinter(sub, source).print(c.expr),
+                    "comment": f"the coupling from {c.source} into {sub.name}.{c.state}"})
+    return out
+
+
 def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest: str, settings: dict,
-                  parent: tuple[str, str] | None = None) -> str:
-    """The script's text; ``parent`` = (name, hash) of the job whose weights it starts from."""
+                  parent: tuple[str, str] | None = None, couplings: bool = False) -> str:
+    """The script's text; ``parent`` = (name, hash) of the job whose weights it starts from;
+    ``couplings``: print the couplings into ``sub`` (coupling-aware training, one subsystem)."""
     dyn = _dynamics(sub)
     lo, hi, _, _ = _box(sub)
     dynamics_hash = hashlib.sha256(json.dumps({"states": sub.state_names, "lower": lo, "upper": hi,
@@ -189,6 +205,7 @@ def render_script(ir: SystemIR, sub: SubsystemIR, subsystems: list[str], digest:
         "hidden_literal": _literal(settings["hidden"]), "settings_literal": _literal(settings["training"]),
         "init_from_literal": _literal(parent[0] if parent else None),
         "init_from": parent[0] if parent else "",
+        "couplings": coupling_terms(ir, sub) if couplings else [],
         "init_hash_literal": _literal(parent[1] if parent else None),
         **dyn,
     }

@@ -124,3 +124,23 @@ class TorchPrinter:
 
 def is_integer_literal(text: str) -> bool:
     return bool(_INTEGER.match(text))
+
+
+class CouplingPrinter(TorchPrinter):
+    """Prints one coupling term G_ij(x_i, x_j) for the coupling-aware training: the target's states
+    as ``x[..., k]`` and the source's as ``s[..., k]``, so that x of shape (N, 1, n_i) and source
+    samples s of shape (1, S, n_j) broadcast to the (N, S) values of every pair."""
+
+    def __init__(self, target: SubsystemIR, source: SubsystemIR):
+        super().__init__(target)
+        self.target_index = {st: k for k, st in enumerate(target.state_names)}
+        self.source, self.source_index = source, {st: k for k, st in enumerate(source.state_names)}
+
+    def walk_var(self, e: Var) -> tuple[str, int]:
+        if e.subsystem == self.sub.name and e.state in self.target_index:
+            return f"x[..., {self.target_index[e.state]}]", _ATOM
+        if e.subsystem == self.source.name and e.state in self.source_index:
+            return f"s[..., {self.source_index[e.state]}]", _ATOM
+        raise ModelError([Diagnostic(
+            "E212", f"a coupling into {self.sub.name} refers to {e.subsystem}.{e.state}, which is neither "
+                    f"its own state nor one of {self.source.name}'s", self.sub.span)])
