@@ -46,7 +46,7 @@ def _coupling_rounds(args, ir, out: Path, wdir: Path) -> dict:
         return verify_model(None, out, weights=weights_dir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
                             estimates=False).exit_code
 
-    history, best = run_rounds(ir, None, out, rounds=args.coupling_rounds, weights=wdir, jobs=args.jobs,
+    history, best = run_rounds(ir, out, rounds=args.coupling_rounds, weights=wdir, jobs=args.jobs,
                                verify=verify, options={"target": args.round_target}, progress=False)
     t = time.perf_counter()
     rc = verify(best.weights)

@@ -88,7 +88,7 @@ def test_rounds_on_toy2_each_round_from_the_last_with_its_own_certificate(tmp_pa
                             console=None).exit_code
 
     assert verify(out / "weights") in (0, 2)
-    history, best = coupled.run_rounds(ir, model, out, rounds=2, weights=out / "weights", jobs=2, verify=verify,
+    history, best = coupled.run_rounds(ir, out, rounds=2, weights=out / "weights", jobs=2, verify=verify,
                                        options={"epochs": 2, "lbfgs_steps": 5}, progress=False)
     assert history[0].round == 0 and 1 <= len(history) <= 3
     assert best.area == max(r.area for r in history if r.result == best.result)

@@ -72,7 +72,7 @@ def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor) -> in
     import sys
     from cvnl_lang.commands.verify import machine_jobs
     from cvnl_lang.train.coupled import run_rounds
-    history, best = run_rounds(ir, Path(args.model), out, rounds=args.coupling_rounds, weights=weights,
+    history, best = run_rounds(ir, out, rounds=args.coupling_rounds, weights=weights,
                                jobs=args.jobs or machine_jobs(), executor=executor,
                                verify=lambda wdir: verify(wdir, final=False),
                                options={"target": args.round_target})

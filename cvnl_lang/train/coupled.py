@@ -146,7 +146,7 @@ def _keep_round(out: Path, round_dir: Path) -> None:
             shutil.copyfile(out / name, round_dir / name)
 
 
-def run_rounds(ir, model_path: Path, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
+def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
                options: dict | None = None, preset: str | None = None, executor=None, log=None,
                progress: bool = True) -> tuple[list[RoundResult], RoundResult]:
     """Rounds 1..``rounds`` after the run already verified in ``out`` with ``weights`` (round 0).
