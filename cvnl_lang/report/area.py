@@ -27,6 +27,11 @@ DEFAULT_GRID = (1001, 2201)
 CACHE_BYTES = 512 * 2 ** 20
 _cache: OrderedDict = OrderedDict()
 _cached_bytes = 0
+# Counts already made, by (grid content key, level): a run measures the same sets several times
+# (the search's choice, the region, the report's rows), and on a network whose grids do not all
+# fit in the cache each repeat would recompute a grid. A few bytes an entry, oldest dropped first.
+COUNT_ENTRIES = 1 << 16
+_counts: OrderedDict = OrderedDict()
 
 
 def _content_key(cand, sub, shape) -> str:
@@ -129,6 +134,24 @@ def grid_values(cand, sub, shape) -> _Grid:
         mine.set()
 
 
+def count_below(cand, sub, layout, level: float) -> tuple[int, int]:
+    """(points with V <= level, points) on ``layout`` of ``sub``'s box: the count
+    ``_Grid.count_below`` gives, remembered by content and level."""
+    key = (_content_key(cand, sub, layout), float(level))
+    with _lock:
+        hit = _counts.get(key)
+        if hit is not None:
+            _counts.move_to_end(key)
+            return hit
+    grid = grid_values(cand, sub, layout)
+    counted = (grid.count_below(float(level)), int(grid.V.shape[0]))
+    with _lock:
+        _counts[key] = counted
+        while len(_counts) > COUNT_ENTRIES:
+            _counts.popitem(last=False)
+    return counted
+
+
 def _insert(key: str, grid: _Grid) -> None:
     global _cached_bytes
     with _lock:
@@ -186,7 +209,7 @@ def _compute(cand, sub, layout) -> _Grid:
     return _compute_grid(cand, sub, layout)
 
 
-def _box_volume(sub) -> float:
+def box_volume(sub) -> float:
     return float(np.prod([float(st.hi) - float(st.lo) for st in sub.states]))
 
 
@@ -207,7 +230,7 @@ def _compute_mesh(cand, sub, axes, batch: int = BATCH) -> _Grid:
     comp = compile_candidate(cand)
     count = int(np.prod([len(a) for a in axes]))
     V, band = _batched_values(cand, comp, count, lambda flat: mesh_points(axes, flat), batch)
-    return _Grid(V, _box_volume(sub), axes, comp if cand.functions else None, band)
+    return _Grid(V, box_volume(sub), axes, comp if cand.functions else None, band)
 
 
 def _compute_cells(cand, sub, side: int) -> _Grid:
@@ -224,7 +247,7 @@ def _compute_samples(cand, sub, count: int, seed: int) -> _Samples:
     X = lo + (hi - lo) * np.random.default_rng(seed).random((count, len(lo)))
     comp = compile_candidate(cand)
     V, band = _batched_values(cand, comp, count, lambda flat: X[flat])
-    return _Samples(V, _box_volume(sub), X, comp if cand.functions else None, band)
+    return _Samples(V, box_volume(sub), X, comp if cand.functions else None, band)
 
 
 def values_at(cand, X: np.ndarray) -> np.ndarray:
@@ -245,8 +268,8 @@ def _compute_grid(cand, sub, shape) -> _Grid:
 def sublevel_area(cand, sub, level, shape=DEFAULT_GRID) -> float:
     if level is None:
         return 0.0
-    grid = grid_values(cand, sub, shape)
-    return grid.vol * float(grid.count_below(float(level))) / grid.V.shape[0]
+    below, total = count_below(cand, sub, shape, float(level))
+    return box_volume(sub) * float(below) / total
 
 
 def area_table(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> dict[str, float]:

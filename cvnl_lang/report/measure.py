@@ -13,16 +13,30 @@ report, not part of any proof.
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
-from cvnl_lang.report.area import CELLS, DEFAULT_GRID, SAMPLES, grid_values
+from cvnl_lang.report.area import CELLS, DEFAULT_GRID, SAMPLES, box_volume, count_below
 
 LINE_POINTS = DEFAULT_GRID[0] * DEFAULT_GRID[1]
 CELL_SIDE = 161          # 161^3 = 4.2e6 evaluations per 3-D candidate, computed once and cached
 MC_SAMPLES = 2 ** 20
 MC_SEED = 20240516
+# measures are taken side by side in threads: their time is in torch's and numpy's grid
+# evaluations, which release the GIL, and they come while the verifier's workers are idle
+MEASURE_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+def side_by_side(fn, items) -> list:
+    """[fn(item) for item in items], up to MEASURE_THREADS at a time, in order."""
+    items = list(items)
+    if len(items) < 2 or MEASURE_THREADS == 1:
+        return [fn(item) for item in items]
+    with ThreadPoolExecutor(MEASURE_THREADS, thread_name_prefix="measure") as pool:
+        return list(pool.map(fn, items))
 
 
 @dataclass(frozen=True)
@@ -102,18 +116,21 @@ def sublevel_measure(cand, sub, level, shape=DEFAULT_GRID) -> Measure:
                        "exact (interval)", False)
     if P is not None and n >= 4 and level > 0 and ellipsoid_inside(P, level, sub):
         return Measure(ellipsoid_volume(P, level), n, "exact (ellipsoid inside the domain)", False)
-    grid = grid_values(cand, sub, layout)
-    count, below = grid.V.shape[0], float(grid.count_below(level))
-    value = grid.vol * below / count  # in sublevel_area's order of operations: 2-D areas stay bit for bit
+    below, count = count_below(cand, sub, layout, level)
+    below = float(below)
+    value = box_volume(sub) * below / count  # in sublevel_area's order of operations: 2-D areas stay bit for bit
     stderr = None
     if layout[0] == SAMPLES:
         fraction = below / count
-        stderr = grid.vol * math.sqrt(fraction * (1.0 - fraction) / count)
+        stderr = box_volume(sub) * math.sqrt(fraction * (1.0 - fraction) / count)
     return Measure(value, n, _describe(layout), True, stderr)
 
 
 def measure_table(ctx, kind: str, levels: dict, shape=DEFAULT_GRID) -> dict[str, Measure]:
-    return {n: sublevel_measure(ctx.candidates[kind][n], ctx.ir.subsystem(n), levels.get(n), shape) for n in levels}
+    names = list(levels)
+    measures = side_by_side(lambda n: sublevel_measure(ctx.candidates[kind][n], ctx.ir.subsystem(n), levels.get(n),
+                                                       shape), names)
+    return dict(zip(names, measures))
 
 
 class MeasureBook:
@@ -133,11 +150,14 @@ class MeasureBook:
             self.asked.setdefault((kind, n), []).append(level)
 
     def measure(self) -> None:
-        for (kind, n), levels in self.asked.items():
+        def one(asked):
+            (kind, n), levels = asked
             cand, sub = self.ctx.candidates[kind][n], self.ctx.ir.subsystem(n)
-            for level in levels:
-                if (kind, n, level) not in self.done:
-                    self.done[(kind, n, level)] = sublevel_measure(cand, sub, level, self.shape)
+            return {(kind, n, level): sublevel_measure(cand, sub, level, self.shape)
+                    for level in dict.fromkeys(levels) if (kind, n, level) not in self.done}
+
+        for measured in side_by_side(one, self.asked.items()):
+            self.done.update(measured)
 
     def table(self, kind: str, levels: dict) -> dict[str, Measure]:
         return {n: self.done[(kind, n, level)] for n, level in levels.items()}

@@ -152,7 +152,8 @@ def _better(ctx, kind, uni, best):
     options = [s for s in (uni, best) if s is not None and s.ok and s.levels]
     if not options:
         return None
-    chosen = max(options, key=lambda s: total_area(ctx, kind, s.levels))
+    # one option needs no measuring (a 100-subsystem neural run measured 76 grids here for nothing)
+    chosen = options[0] if len(options) == 1 else max(options, key=lambda s: total_area(ctx, kind, s.levels))
     chosen.detail["chosen"] = True      # the region uses it (a run with two learned kinds unsets one)
     chosen.detail["kind_best"] = True   # the best certified levels of this kind (plots draw them)
     from cvnl_lang.verify.steps.chain import add_gains

@@ -8,7 +8,10 @@ only that run is certified (a failed certified run makes the search step back).
 """
 from __future__ import annotations
 
+import os
+import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from fractions import Fraction
 
 import numpy as np
@@ -23,6 +26,10 @@ GRID_SIDE = 161
 # subsystems the network has (a 161 x 161 grid of a neural subsystem with its couplings: ~2 MB)
 CACHE_BYTES = 384 * 2 ** 20
 CONTRACTION_MARGIN = 2e-3
+# the subsystems of one chain step are estimated side by side in threads: their time is in torch's
+# and numpy's grid evaluations, which release the GIL, and it comes while the verifier's workers
+# wait for the search's next query (1.7x on two cores for vdp10's nets)
+ESTIMATE_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 def _points_per_axis(side: int, dim: int) -> int:
@@ -117,19 +124,31 @@ class ChainEstimator:
         self.models = {s.name: _SubsystemModel(ctx, kind, s.name, side) for s in ctx.ir.subsystems}
         self._cache: OrderedDict = OrderedDict()
         self._bytes = 0
+        self._lock = threading.Lock()
 
     def _eval(self, n, bbox):
         key = (n, bbox.tobytes())
-        hit = self._cache.get(key)
-        if hit is not None:
-            self._cache.move_to_end(key)
-            return hit
-        hit = self._cache[key] = self.models[n].evaluate(bbox)
-        self._bytes += _nbytes(hit)
-        while self._bytes > CACHE_BYTES and len(self._cache) > 1:  # least recently used first
-            _k, old = self._cache.popitem(last=False)
-            self._bytes -= _nbytes(old)
+        with self._lock:
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                return hit
+        hit = self.models[n].evaluate(bbox)
+        with self._lock:
+            self._cache[key] = hit
+            self._bytes += _nbytes(hit)
+            while self._bytes > CACHE_BYTES and len(self._cache) > 1:  # least recently used first
+                _k, old = self._cache.popitem(last=False)
+                self._bytes -= _nbytes(old)
         return hit
+
+    @staticmethod
+    def _each(fn, names: list) -> list:
+        """[fn(n) for n in names], side by side in threads (each n's work is independent)."""
+        if ESTIMATE_THREADS == 1 or len(names) < 2:
+            return [fn(n) for n in names]
+        with ThreadPoolExecutor(min(ESTIMATE_THREADS, len(names)), thread_name_prefix="estimate") as pool:
+            return list(pool.map(fn, names))
 
     def level_set(self, n: str, level: float, bbox: np.ndarray):
         """Grid values on the bounding box of {V_n <= level} (found by refining from bbox)."""
@@ -147,13 +166,15 @@ class ChainEstimator:
         names = list(self.models)
         bbox = bbox if bbox is not None else {n: self.models[n].full.copy() for n in names}
         eps = float(self.ctx.eps)
+        sets = self._each(lambda n: self.level_set(n, float(v[n]), bbox.get(n, self.models[n].full.copy())), names)
         evals, src = {}, {}
-        for n in names:
-            X, vals, mask, bbox[n] = self.level_set(n, float(v[n]), bbox.get(n, self.models[n].full.copy()))
+        for n, (X, vals, mask, box) in zip(names, sets):
+            bbox[n] = box
             evals[n] = (X, vals, mask)
-            src[n] = self.models[n].bbox_of(X, mask, bbox[n])
-        c = {}
-        for n in names:
+            src[n] = self.models[n].bbox_of(X, mask, box)
+
+        def inner(n):
+            """n's estimated inner level; None when n would not contract."""
             X, vals, mask = evals[n]
             vn = float(v[n])
             total = vals[1].copy()
@@ -168,17 +189,18 @@ class ChainEstimator:
             # too, so a violating sliver thinner than the grid is not missed
             near = vals[0] <= vn + vals[-1]
             viol = near & (total >= -eps)
-            if viol.any():
-                # the certified sup may exceed the grid maximum by the verifier's tolerance
-                est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
-                # a violating sliver at the top of the band is thinner than the grid: an estimate
-                # this close to the outer level would not certify, so count it as no contraction
-                if est >= vn * (1 - CONTRACTION_MARGIN):
-                    return None
-                c[n] = est + self.slack * (vn - est)
-            else:
-                c[n] = min(float(target[n]), vn)
-        return c
+            if not viol.any():
+                return min(float(target[n]), vn)
+            # the certified sup may exceed the grid maximum by the verifier's tolerance
+            est = max(float(vals[0][viol].max()), 1e-12) + 2 * self.ctx.level_tol
+            # a violating sliver at the top of the band is thinner than the grid: an estimate
+            # this close to the outer level would not certify, so count it as no contraction
+            if est >= vn * (1 - CONTRACTION_MARGIN):
+                return None
+            return est + self.slack * (vn - est)
+
+        c = dict(zip(names, self._each(inner, names)))
+        return None if any(x is None for x in c.values()) else c
 
     def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4,
               robust: float = 0.0) -> tuple[bool, list[dict]]:
