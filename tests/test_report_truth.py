@@ -118,8 +118,29 @@ def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path):
     b = json.loads((bare / "certificate.json").read_text())
     assert _without_timings(a) == _without_timings(b)
     rep_b = json.loads((bare / "report.json").read_text())
-    assert _without_timings({k: v for k, v in rep.items() if k != "truth_estimates"}) == \
+    assert "simulation" not in rep_b
+    assert _without_timings({k: v for k, v in rep.items() if k not in ("truth_estimates", "simulation")}) == \
         _without_timings({k: v for k, v in rep_b.items() if k != "truth_estimates"})
+
+
+def test_the_report_simulates_from_inside_and_from_just_outside_the_certified_set(tmp_path, capsys):
+    """What `cvnlc simulate` reports, in the report too (toy2: a 2-D and a 1-D subsystem)."""
+    out = tmp_path / "toy"
+    assert main(["verify", str(TOY2), "-o", str(out), "--no-plots"]) == 0
+    rep = json.loads((out / "report.json").read_text())
+    sim = rep["simulation"]
+    assert sim["estimate"] is True and sim["inside"] == 200 and sim["inside_converged"] == 200
+    assert 0 < sim["outside"] <= 200 and 0 <= sim["outside_converged"] <= sim["outside"]
+    md = (out / "report.md").read_text()
+    assert "Trajectories (**estimate**" in md
+    assert f"**{sim['inside_converged']}/{sim['inside']}** converged" in md
+    assert f"**{sim['outside_converged']}/{sim['outside']}** converged" in md
+    # the same trajectories as the command's (same seed and count)
+    capsys.readouterr()
+    assert main(["simulate", str(out), "-n", "200"]) == 0
+    cmd = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {k: cmd[k] for k in ("inside", "inside_converged", "outside", "outside_converged")} == \
+        {k: sim[k] for k in ("inside", "inside_converged", "outside", "outside_converged")}
 
 
 def _limit_cycle_area(mu: float) -> float:

@@ -13,11 +13,15 @@ from pathlib import Path
 
 from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
 
+# trajectories the report simulates from inside and from just outside the certified set (an
+# estimate beside the certificate, as `cvnlc simulate` gives; a few seconds for vdp10)
+SIMULATED_TRAJECTORIES = 200
+
 
 def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True, say=print) -> dict:
     """Write the outputs of ``run`` (a ``verify.run.job.VerifyRun``); returns the report."""
     from cvnl_lang.report.area import area_table
-    from cvnl_lang.report.tables import build_report, write_report
+    from cvnl_lang.report.tables import build_report, simulation_estimate, write_report
     from cvnl_lang.verify.outputs.certificate import build_certificate, certificate_entries, write_certificate
 
     out_dir = Path(out_dir)
@@ -29,7 +33,10 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     if outcome.linearisation is not None:
         cert["linearisation"] = outcome.linearisation  # the eigenvalue a refutation rests on, or the hint
     write_certificate(out_dir, cert)
-    report = build_report(ctx, outcome, estimates=estimates)
+    simulation = None
+    if estimates and outcome.result == "certified":
+        simulation = simulation_estimate(cert, SIMULATED_TRAJECTORIES)
+    report = build_report(ctx, outcome, estimates=estimates, simulation=simulation)
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all
