@@ -40,7 +40,7 @@ def _ask_measures(ctx, outcome, names) -> MeasureBook:
 
 
 def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | None = None) -> dict:
-    """simulation: ``verify.simulate.simulate_certificate`` of the run's certificate (or None)."""
+    """simulation: trajectories simulated from the run's certificate (``verify.outputs.write``), or None."""
     names = [s.name for s in ctx.ir.subsystems]
     book = _ask_measures(ctx, outcome, names)
     rows = []
@@ -91,19 +91,6 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
     if simulation is not None:
         rep["simulation"] = {"estimate": True, **simulation}
     return rep
-
-
-def simulation_estimate(certificate: dict, samples: int) -> dict:
-    """Trajectories of the whole network from the certified set and from just outside it (what
-    `cvnlc simulate` reports), for the report: an estimate; a failure is a note."""
-    import time
-    from cvnl_lang.verify.simulate import simulate_certificate
-    t0 = time.perf_counter()
-    try:
-        sim = simulate_certificate(certificate, n_inside=samples, n_outside=samples)
-    except Exception as e:  # noqa: BLE001 - estimates never stop a report
-        return {"error": f"{type(e).__name__}: {e}"}
-    return {**sim, "wall_s": time.perf_counter() - t0}
 
 
 def truth_estimates(ctx, final_area: dict) -> dict:
@@ -228,9 +215,8 @@ def _simulation_lines(sim: dict) -> list[str]:
     out = ["## Trajectories (**estimate**, by simulation, not certified)", ""]
     if sim.get("error"):
         return out + [f"No simulation: {sim['error']}."]
-    from cvnl_lang.verify.simulate import OUTSIDE_FACTOR
     out.append(f"- from the certified set: **{sim['inside_converged']}/{sim['inside']}** converged (every one must)")
-    out.append(f"- from just outside it ({{V_i <= {OUTSIDE_FACTOR:g} level_i}} with at least one subsystem outside "
+    out.append(f"- from just outside it ({{V_i <= {sim['outside_factor']:g} level_i}} with at least one subsystem outside "
                f"its set): **{sim['outside_converged']}/{sim['outside']}** converged: the larger the share, "
                "the more the certificate leaves unclaimed")
     out += ["", f"Whole network integrated by RK4 to T = {sim['T']:g} (seed {sim['seed']}, {sim['wall_s']:.1f} s); "

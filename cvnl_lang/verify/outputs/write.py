@@ -14,14 +14,15 @@ from pathlib import Path
 from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
 
 # trajectories the report simulates from inside and from just outside the certified set (an
-# estimate beside the certificate, as `cvnlc simulate` gives; a few seconds for vdp10)
+# estimate beside the certificate, as `cvnlc simulate` gives; about 10 s for vdp10, whatever the count:
+# the time is in the 4000 integration steps)
 SIMULATED_TRAJECTORIES = 200
 
 
 def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True, say=print) -> dict:
     """Write the outputs of ``run`` (a ``verify.run.job.VerifyRun``); returns the report."""
     from cvnl_lang.report.area import area_table
-    from cvnl_lang.report.tables import build_report, simulation_estimate, write_report
+    from cvnl_lang.report.tables import build_report, write_report
     from cvnl_lang.verify.outputs.certificate import build_certificate, certificate_entries, write_certificate
 
     out_dir = Path(out_dir)
@@ -35,7 +36,7 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     write_certificate(out_dir, cert)
     simulation = None
     if estimates and outcome.result == "certified":
-        simulation = simulation_estimate(cert, SIMULATED_TRAJECTORIES)
+        simulation = _simulate(cert, SIMULATED_TRAJECTORIES)
     report = build_report(ctx, outcome, estimates=estimates, simulation=simulation)
     write_report(out_dir, report)
     if plots:
@@ -44,6 +45,21 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     _write_run_files(ir, cands, outcome, out_dir)
     _write_smt(certificate_entries(outcome), out_dir, say)
     return report
+
+
+def _simulate(certificate: dict, samples: int) -> dict:
+    """Trajectories of the whole network from the certified set and from just outside it, rebuilt
+    from the certificate alone (``verify.simulate``, as `cvnlc simulate`): an estimate for the
+    report; a failure is a note there."""
+    import time
+
+    from cvnl_lang.verify.simulate import OUTSIDE_FACTOR, simulate_certificate
+    t0 = time.perf_counter()
+    try:
+        sim = simulate_certificate(certificate, n_inside=samples, n_outside=samples)
+    except Exception as e:  # noqa: BLE001 - estimates never stop a report
+        return {"error": f"{type(e).__name__}: {e}"}
+    return {**sim, "outside_factor": OUTSIDE_FACTOR, "wall_s": time.perf_counter() - t0}
 
 
 def _write_run_files(ir, cands, outcome, out_dir: Path) -> None:
