@@ -9,8 +9,9 @@ Ends with one JSON line of those figures.
 
 Weights are trained once per architecture into WEIGHTS_ROOT/<arch>/ (the subsystems of the two
 densities are the same, so both densities share them); training time is reported separately and
-excluded from the pipeline time, as in the issue. With ``--coupling-rounds N`` each configuration then
-runs up to N coupling-aware rounds (cvnl_lang/train/coupled.py: its nets fine-tuned for the
+excluded from the pipeline time, as in the issue. Each configuration then runs up to N coupling-aware
+rounds (``--coupling-rounds N``; default the model's ``coupling_rounds``, 2 for vdp10; 0 reproduces the
+one-shot run of the paper) (cvnl_lang/train/coupled.py: its nets fine-tuned for the
 interconnection, so they become the configuration's own); its figures gain the area of every round,
 the rounds' training and verification times, and ``final_verify_s``, the verification of the final
 certificate (the best round's nets; its answers come from the cache of that round's own run).
@@ -38,7 +39,7 @@ def with_arch(ir, hidden):
     return dataclasses.replace(ir, lyapunov=tuple(lys))
 
 
-def _coupling_rounds(args, ir, out: Path, wdir: Path) -> dict:
+def _coupling_rounds(args, ir, out: Path, wdir: Path, rounds: int) -> dict:
     from cvnl_lang.train.coupled import run_rounds
     from cvnl_lang.verify.run.job import verify_model
 
@@ -46,7 +47,7 @@ def _coupling_rounds(args, ir, out: Path, wdir: Path) -> dict:
         return verify_model(None, out, weights=weights_dir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
                             estimates=False).exit_code
 
-    history, best = run_rounds(ir, out, rounds=args.coupling_rounds, weights=wdir, jobs=args.jobs,
+    history, best = run_rounds(ir, out, rounds=rounds, weights=wdir, jobs=args.jobs,
                                verify=verify, options={"target": args.round_target}, progress=False)
     t = time.perf_counter()
     rc = verify(best.weights)
@@ -63,7 +64,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/table1")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--search", default="both")
-    ap.add_argument("--coupling-rounds", type=int, default=0)
+    ap.add_argument("--coupling-rounds", type=int,
+                    help="rounds of coupling-aware fine-tuning (default: the model's coupling_rounds; 0: none)")
     ap.add_argument("--round-target", choices=["certified", "limit"], default="certified")
     ap.add_argument("--no-train", action="store_true",
                     help="verify with the nets already in WEIGHTS_ROOT's run_<arch>/weights, whatever their hash "
@@ -73,6 +75,7 @@ def main(argv=None) -> int:
     import torch
     torch.set_num_threads(1)
     from cvnl_lang.semantics import load_model
+    from cvnl_lang.train.coupled import declared_rounds
     from cvnl_lang.train.runner import train_all
     from cvnl_lang.verify.run.job import verify_model
 
@@ -81,6 +84,7 @@ def main(argv=None) -> int:
     for cfg in args.configs.split(","):
         density, arch = cfg.split(":")
         ir = with_arch(load_model(f"examples/vdp10/vdp10_{density}.net"), ARCHS[arch])
+        rounds_wanted = declared_rounds(ir) if args.coupling_rounds is None else args.coupling_rounds
         wdir = Path(args.weights_root) / arch
         if args.no_train:
             wdir = wdir.parent / f"run_{arch}" / "weights"
@@ -97,11 +101,11 @@ def main(argv=None) -> int:
         out = Path(args.out) / f"{density}_{arch}"
         t = time.perf_counter()
         rc = verify_model(None, out, weights=wdir, search=args.search, plots=False, ir=ir, jobs=args.jobs,
-                          estimates=bool(args.coupling_rounds and args.round_target == "limit")).exit_code
+                          estimates=bool(rounds_wanted and args.round_target == "limit")).exit_code
         wall = time.perf_counter() - t
         rounds = None
-        if args.coupling_rounds:
-            rounds = _coupling_rounds(args, ir, out, wdir)
+        if rounds_wanted:
+            rounds = _coupling_rounds(args, ir, out, wdir, rounds_wanted)
             rc = rounds.pop("exit")
         rep = json.loads((out / "report.json").read_text())
         steps = {r["step"]: {"ok": r.get("ok", True), "scale": r.get("scale"), "total_area": r.get("total_area"),

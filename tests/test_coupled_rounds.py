@@ -114,3 +114,59 @@ def test_a_model_without_couplings_has_no_rounds(tmp_path):
     jobs = coupled.plan_round(ir, tmp_path, 1, tmp_path, {"A": {"lower": [-1, -1], "upper": [1, 1]},
                                                           "B": {"lower": [-1], "upper": [1]}}, coupled.ROUND_SETTINGS)
     assert jobs == []
+
+
+_PENDULUMS = """\
+network two_pendulums {
+  subsystem P1 { state th in [-2, 2]; state w in [-3, 3]; der th = w; der w = -9 * sin(th) - 0.8 * w }
+  subsystem P2 { state th in [-2, 2]; state w in [-3, 3]; der th = w; der w = -7 * sin(th) - 0.6 * w }
+  coupling P1 <- P2: der w += 0.1 * (P2.th - P1.th)
+  coupling P2 <- P1: der w += 0.1 * (P1.th - P2.th)
+  lyapunov quadratic { Q = identity }
+  lyapunov neural { hidden = [8]; ROUNDS }
+}
+"""
+
+
+def _pendulums(tmp_path, rounds_text: str):
+    from cvnl_lang.semantics import load_model
+    path = tmp_path / "pend.net"
+    path.write_text(_PENDULUMS.replace("ROUNDS", rounds_text))
+    return load_model(path)
+
+
+def test_the_model_declares_its_rounds_and_round_0_trains_as_without_them(tmp_path):
+    from cvnl_lang.compiler.backends.training.emit import plan_jobs
+    plain = _pendulums(tmp_path, "activation = tanh")
+    declared = _pendulums(tmp_path, "coupling_rounds = 3")
+    assert coupled.declared_rounds(plain) == 0 and coupled.declared_rounds(declared) == 3
+    # the option drives `cvnlc run` only: round 0's training jobs (and their hashes) are unchanged
+    assert [job[:2] for job in plan_jobs(plain)] == [job[:2] for job in plan_jobs(declared)]
+
+
+@pytest.mark.parametrize("text, message", [("coupling_rounds = 21", "at most 20"),
+                                           ("coupling_rounds = 1.5", "must be an integer"),
+                                           ("coupling_rounds = -1", "at least 0")])
+def test_bad_rounds_are_diagnosed_at_their_text(tmp_path, text, message):
+    from cvnl_lang.diagnostics import ModelError
+    with pytest.raises(ModelError) as err:
+        _pendulums(tmp_path, text)
+    d = err.value.diagnostics[0]
+    assert d.code == "E305" and message in d.message and d.span.line == 7
+
+
+def test_cvnlc_run_takes_the_models_rounds_unless_told(tmp_path, capsys):
+    import argparse
+
+    from cvnl_lang.cli import main
+    from cvnl_lang.commands import run as run_command
+    from cvnl_lang.exit_codes import EXIT_MODEL
+    ir = _pendulums(tmp_path, "coupling_rounds = 2")
+    assert run_command._rounds(argparse.Namespace(coupling_rounds=None, weights=None), ir) == 2
+    assert run_command._rounds(argparse.Namespace(coupling_rounds=0, weights=None), ir) == 0
+    # nets given with --weights are certified as they are, unless rounds are asked for
+    assert run_command._rounds(argparse.Namespace(coupling_rounds=None, weights="nets"), ir) == 0
+    assert "coupling_rounds = 2 are skipped" in capsys.readouterr().err
+    assert run_command._rounds(argparse.Namespace(coupling_rounds=1, weights="nets"), ir) == 1
+    assert main(["run", str(tmp_path / "pend.net"), "-o", str(tmp_path / "o"), "--coupling-rounds", "-1"]) == EXIT_MODEL
+    assert "between 0 and 20" in capsys.readouterr().err and not (tmp_path / "o").exists()

@@ -66,11 +66,12 @@ def test_vdp10_lowers_to_the_fixture_ir(density):
     assert got["subsystems"] == want["subsystems"]
     assert got["couplings"] == want["couplings"]
     assert got["strategy"] == want["strategy"]
-    # the neural settings are the fixture's plus the recognised form of psi
+    # the neural settings are the fixture's plus the recognised form of psi and the declared rounds
     q, n = got["lyapunov"]
     assert q == want["lyapunov"][0]
     expected_neural = json.loads(json.dumps(want["lyapunov"][1]))
     expected_neural["settings"]["zubov"]["psi_kind"] = "alpha_one_plus_W"
+    expected_neural["settings"]["coupling_rounds"] = 2
     assert n == expected_neural
 
 

@@ -4,10 +4,24 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def _rounds_count(text: str) -> int:
+    import argparse
+
+    from cvnl_lang.semantics.lyapunov import MAX_COUPLING_ROUNDS
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= n <= MAX_COUPLING_ROUNDS:
+        raise argparse.ArgumentTypeError(f"must be between 0 and {MAX_COUPLING_ROUNDS}: {n}")
+    return n
+
+
 def add_arguments(p):
     p.add_argument("model", help=".net file")
     p.add_argument("-o", "--out", required=True, help="output directory")
-    p.add_argument("--weights", help="pre-trained weights directory (skips training)")
+    p.add_argument("--weights", help="pre-trained weights directory (skips training, and the model's coupling rounds "
+                                         "unless --coupling-rounds is given)")
     p.add_argument("--jobs", type=int, help="parallel training processes and verification workers "
                                              "(default: one per CPU core)")
     p.add_argument("--epochs", type=int, help="override training epochs (smoke runs)")
@@ -16,9 +30,10 @@ def add_arguments(p):
     p.add_argument("--no-amortise", action="store_true",
                    help="train every instance of a template from scratch (default: instances after the "
                         "first fine-tune from a trained neighbour)")
-    p.add_argument("--coupling-rounds", type=int, default=0, metavar="N",
+    p.add_argument("--coupling-rounds", type=_rounds_count, metavar="N",
                    help="then up to N rounds of coupling-aware fine-tuning, each verified (train/coupled.py); "
-                        "the certificate is the best round's")
+                        "the certificate is the best round's (default: the model's `coupling_rounds`, none with "
+                        "--weights; 0: none)")
     p.add_argument("--round-target", choices=["certified", "limit"], default="certified",
                    help="the neighbours' sets the first round trains against: their certified sets, or the "
                         "report's estimated compositional limit where it has one")
@@ -58,21 +73,36 @@ def run(args) -> int:
                             plots=final and not args.no_plots, estimates=estimates and not args.no_estimates, ir=ir,
                             jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor).exit_code
 
-    rounds = args.coupling_rounds if wants_neural else 0
+    rounds = _rounds(args, ir) if wants_neural else 0
     # before coupling-aware rounds: no plots, but the estimates (the first round may aim at their limit)
     rc = verify(weights, final=not rounds, estimates=True)
     if rounds:
-        rc = _coupling_rounds(args, ir, out, weights or out / "weights", verify, executor)
+        rc = _coupling_rounds(args, ir, out, weights or out / "weights", verify, executor, rounds)
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())
     return rc
 
 
-def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor) -> int:
+def _rounds(args, ir) -> int:
+    """Rounds asked by --coupling-rounds, else by the model; nets given with --weights are certified as
+    they are unless rounds are asked for on the command line."""
+    if args.coupling_rounds is not None:
+        return args.coupling_rounds
+    from cvnl_lang.train.coupled import declared_rounds
+    declared = declared_rounds(ir)
+    if declared and getattr(args, "weights", None):
+        import sys
+        print(f"note: the model's coupling_rounds = {declared} are skipped: --weights nets are verified as "
+              f"given (--coupling-rounds {declared} fine-tunes them)", file=sys.stderr)
+        return 0
+    return declared
+
+
+def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor, rounds: int) -> int:
     import sys
     from cvnl_lang.commands.verify import machine_jobs
     from cvnl_lang.train.coupled import run_rounds
-    history, best = run_rounds(ir, out, rounds=args.coupling_rounds, weights=weights,
+    history, best = run_rounds(ir, out, rounds=rounds, weights=weights,
                                jobs=args.jobs or machine_jobs(), executor=executor,
                                verify=lambda wdir: verify(wdir, final=False),
                                options={"target": args.round_target})

@@ -31,6 +31,7 @@ PRESETS = {
 }
 TRAINING_INTS = {"collocation": 1, "data": 0, "epochs": 1, "batch": 1, "seed": 0, "restarts": 1}
 TRAINING_NUMBERS = ("lr", "horizon", "data_weight")
+MAX_COUPLING_ROUNDS = 20
 
 
 def lower_lyapunov(spec: nodes.Lyapunov, scope: Scope, subsystems: dict[str, ir.SubsystemIR],
@@ -94,7 +95,8 @@ def _not_positive_definite(m: list[list[Fraction]]) -> str | None:
 
 def _neural(spec, scope, subs, model_dir):
     es = S.entries(spec.settings, scope, {"hidden": "value", "activation": "value", "zubov": "block",
-                                          "training": "block", "preset": "value"}, "lyapunov neural")
+                                          "training": "block", "preset": "value", "coupling_rounds": "value"},
+                   "lyapunov neural")
     preset = S.name(es["preset"], scope, tuple(PRESETS)) if "preset" in es else None
     base = PRESETS[preset or "paper"]
     out = {"hidden": S.int_list(es["hidden"], scope) if "hidden" in es else list(base["hidden"]),
@@ -124,6 +126,16 @@ def _neural(spec, scope, subs, model_dir):
     out["training"] = training
     if preset:
         out["preset"] = preset
+    if "coupling_rounds" in es:  # read by `cvnlc run` (train/coupled.py); not a training setting of round 0
+        try:
+            rounds = S.integer(es["coupling_rounds"], scope, minimum=0)
+            if rounds > MAX_COUPLING_ROUNDS:
+                raise scope.error("E305", f"`coupling_rounds` must be at most {MAX_COUPLING_ROUNDS}",
+                                  es["coupling_rounds"].value.span,
+                                  hint="the rounds stop by themselves once the area grows by less than 1%")
+            out["coupling_rounds"] = rounds
+        except EvalError:
+            pass
     return [ir.LyapunovIR("neural", tuple(s.name for s in subs), out, spec.span)]
 
 

@@ -90,7 +90,7 @@ def plan_round(ir, out_dir: Path, round_no: int, init_dir: Path, boxes: dict, op
                preset: str | None = None):
     """One coupling-aware job per subsystem with a neural candidate and couplings into it: its script
     (OUT/rounds/<k>/train/<S>.py), its couplings file, and a hash over both and the starting net."""
-    from cvnl_lang.compiler.backends.training.emit import TrainingJob, _identity, render_script
+    from cvnl_lang.compiler.backends.training.emit import TrainingJob, render_script, training_identity
     from cvnl_lang.compiler.backends.training.presets import resolve
     round_dir = Path(out_dir) / "rounds" / str(round_no)
     jobs = []
@@ -103,7 +103,7 @@ def plan_round(ir, out_dir: Path, round_no: int, init_dir: Path, boxes: dict, op
         couplings = {"sources": {s: boxes[s] for s in sources}, "random": int(options["coupling_random"])}
         couplings_text = json.dumps(couplings, indent=1, sort_keys=True) + "\n"
         init = init_dir / f"{sub.name}.pt"
-        own, _ = _identity(sub, settings)
+        own, _ = training_identity(sub, settings)
         digest = hashlib.sha256("|".join([own, couplings_text, _file_digest(init)]).encode()).hexdigest()
         script = round_dir / "train" / f"{sub.name}.py"
         couplings_path = round_dir / "couplings" / f"{sub.name}.json"
@@ -144,6 +144,12 @@ def _keep_round(out: Path, round_dir: Path) -> None:
     for name in ("certificate.json", "report.json", "report.md"):
         if (out / name).is_file():
             shutil.copyfile(out / name, round_dir / name)
+
+
+def declared_rounds(ir) -> int:
+    """The model's `coupling_rounds` (on its neural candidates; the largest where several declare it)."""
+    return max((int(ly.settings.get("coupling_rounds", 0)) for ly in ir.lyapunov if ly.kind == "neural"),
+               default=0)
 
 
 def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,

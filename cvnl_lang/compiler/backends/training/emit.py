@@ -101,7 +101,7 @@ def _box(sub: SubsystemIR) -> tuple[list[float], list[float], list[str], list[st
     return lo_text, hi_text, [s.lo for s in sub.states], [s.hi for s in sub.states]
 
 
-def _identity(sub: SubsystemIR, settings: dict) -> tuple[str, dict]:
+def training_identity(sub: SubsystemIR, settings: dict) -> tuple[str, dict]:
     """What makes two subsystems train identically, and its hash. The subsystem name is left out
     (the printer writes states by local name only)."""
     dyn = _dynamics(sub)
@@ -135,7 +135,7 @@ def plan_training(ir: SystemIR, *, preset: str | None = None, overrides: dict | 
         if spec is None:
             continue
         settings = resolve(spec.settings, spec.span, preset=preset, overrides=overrides)
-        digest, _ = _identity(sub, settings)
+        digest, _ = training_identity(sub, settings)
         if digest not in groups:
             groups[digest] = PlannedJob(sub.name, digest, [], settings)
         groups[digest].subsystems.append(sub.name)
@@ -161,7 +161,7 @@ def _warm_start_families(ir: SystemIR, jobs: list[PlannedJob]) -> None:
         for index in order[1:]:
             job, source = members[index], members[parent[index]]
             job.settings = amortise.warm_settings(job.settings)
-            own, _ = _identity(ir.subsystem(job.name), job.settings)
+            own, _ = training_identity(ir.subsystem(job.name), job.settings)
             job.parent = source.name
             job.hash = hashlib.sha256(f"{own}:warm-start:{source.hash}".encode()).hexdigest()
 
