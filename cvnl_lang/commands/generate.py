@@ -5,18 +5,9 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
+from cvnl_lang.commands.argtypes import int_in
+
 HELP = "write a generated network model (random Van der Pol or power network)"
-
-
-def _positive_int(text: str) -> int:
-    import argparse
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1: {n}")
-    return n
 
 
 def _decimal(text: str) -> Fraction:
@@ -31,9 +22,9 @@ def _decimal(text: str) -> Fraction:
 def add_arguments(p) -> None:
     p.add_argument("family", choices=["vdp", "power"], help="vdp: reversed Van der Pol oscillators "
                    "with bilinear couplings; power: swing-equation machines with sinusoidal lines")
-    p.add_argument("--subsystems", "-n", type=_positive_int, required=True, help="number of subsystems")
+    p.add_argument("--subsystems", "-n", type=int_in(1), required=True, help="number of subsystems")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--density", type=_positive_int, default=3,
+    p.add_argument("--density", type=int_in(1), default=3,
                    help="vdp: fewer than DENSITY couplings into each subsystem (default 3, as the paper)")
     p.add_argument("--strength", type=_decimal, default=Fraction(1, 10),
                    help="vdp: largest |M_ij|, a multiple of 0.01 (default 0.1)")

@@ -3,18 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
-def _rounds_count(text: str) -> int:
-    import argparse
-
-    from cvnl_lang.semantics.lyapunov import MAX_COUPLING_ROUNDS
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= n <= MAX_COUPLING_ROUNDS:
-        raise argparse.ArgumentTypeError(f"must be between 0 and {MAX_COUPLING_ROUNDS}: {n}")
-    return n
+from cvnl_lang.commands.argtypes import int_in
+from cvnl_lang.semantics.lyapunov import MAX_COUPLING_ROUNDS
 
 
 def add_arguments(p):
@@ -30,7 +20,7 @@ def add_arguments(p):
     p.add_argument("--no-amortise", action="store_true",
                    help="train every instance of a template from scratch (default: instances after the "
                         "first fine-tune from a trained neighbour)")
-    p.add_argument("--coupling-rounds", type=_rounds_count, metavar="N",
+    p.add_argument("--coupling-rounds", type=int_in(0, MAX_COUPLING_ROUNDS), metavar="N",
                    help="then up to N rounds of coupling-aware fine-tuning, each verified (train/coupled.py); "
                         "the certificate is the best round's (default: the model's `coupling_rounds`, none with "
                         "--weights; 0: none)")
@@ -90,7 +80,7 @@ def _rounds(args, ir) -> int:
         return args.coupling_rounds
     from cvnl_lang.train.coupled import declared_rounds
     declared = declared_rounds(ir)
-    if declared and getattr(args, "weights", None):
+    if declared and args.weights:
         import sys
         print(f"note: the model's coupling_rounds = {declared} are skipped: --weights nets are verified as "
               f"given (--coupling-rounds {declared} fine-tunes them)", file=sys.stderr)
