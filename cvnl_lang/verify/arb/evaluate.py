@@ -49,8 +49,8 @@ class Form:
 class BoxEvaluator:
     """Evaluate sympy expressions over the box given by float bounds ``lo``/``hi`` per variable."""
 
-    def __init__(self, variables, lo, hi, functions):
-        flint.ctx.prec = PREC
+    def __init__(self, variables, lo, hi, functions, prec: int = PREC):
+        flint.ctx.prec = prec
         self.vars = {v: k for k, v in enumerate(variables)}
         self.n = len(variables)
         self.lo = [arb(x) for x in lo]
@@ -186,7 +186,13 @@ class BoxEvaluator:
 
     def _fn(self, e, phi, dphi, mono=False):
         Xa, fa = self.eval(e.args[0])
-        X = (imono(Xa, phi) if mono else phi(Xa)) if _finite(Xa) else NAN
+        if mono and isinstance(e.args[0], sp.Symbol):
+            # a state's range is the leaf's exact [lo, hi]; its ball is wider by arb's ~30-bit radius,
+            # which at a domain's edge (sqrt or log of [0, h]) would leave the domain
+            k = self.vars[e.args[0]]
+            X = phi(self.lo[k]).union(phi(self.hi[k]))
+        else:
+            X = (imono(Xa, phi) if mono else phi(Xa)) if _finite(Xa) else NAN
         return X, self.f_unary(fa, Xa, phi, dphi)
 
     def _pow(self, e):
@@ -210,10 +216,26 @@ class BoxEvaluator:
             q = _q(Fraction(int(ex.p), int(ex.q)))
             phi = lambda x: (q * x.log()).exp() if x > 0 else NAN  # noqa: E731
             dphi = lambda x: q * ((q - 1) * x.log()).exp() if x > 0 else NAN  # noqa: E731
+            return self._monotone_power(base, Xb, ex > 0, phi), self.f_unary(fb, Xb, phi, dphi)
         else:
             raise ValueError(f"unsupported power with symbolic exponent: {e}")
         X = phi(Xb) if _finite(Xb) else NAN
         return X, self.f_unary(fb, Xb, phi, dphi)
+
+    def _monotone_power(self, base, Xb, positive: bool, phi) -> arb:
+        """x^r for a non-integer rational r, monotone on x >= 0, from the ends of the base's range
+        (a state's exact leaf ends; 0^r = 0 for r > 0, so sqrt of [0, h] keeps its lower end)."""
+        if isinstance(base, sp.Symbol):
+            k = self.vars[base]
+            ends = (self.lo[k], self.hi[k])
+        elif _finite(Xb):
+            ends = (Xb.lower(), Xb.upper())
+        else:
+            return NAN
+        if not ends[0] >= 0:
+            return NAN
+        values = [arb(0) if (positive and end == 0) else phi(end) for end in ends]
+        return values[0].union(values[1])
 
     def _directional(self, app: AppliedUndef, coefs: list) -> tuple[arb, Form]:
         """sum_k t_k dF/dx_k: the ball is the intersection of the forward push (mlp.mlp_dir_forms)

@@ -24,7 +24,7 @@ import numpy as np
 from cvnl_lang.compiler.obligation import Obligation
 from cvnl_lang.verify.bnb_format import READABLE_FORMATS, leaf_boxes, leaf_tests
 
-from .evaluate import BoxEvaluator, _q
+from .evaluate import PREC, BoxEvaluator, _q
 from .leafbatch import closed_leaves
 from .network import NetworkError
 from .serialize import parse_frac
@@ -68,13 +68,19 @@ def _cover(root_lo, root_hi, leaves: dict) -> tuple[bool, str]:
 LEAF_SPLIT_BUDGET = 256
 
 
-def _test_box(ob, lo, hi, t, bound_arb) -> bool:
-    ev = BoxEvaluator(ob.variables, lo, hi, ob.functions)
+# A leaf that fails at the working precision is tried again at these before it is rejected: a
+# claim true by less than the working precision's resolution (sin x <= 1 + 1e-17) needs midpoints,
+# and the bound's own ball, at higher precision. A leaf passes at any of them or fails.
+RETRY_PRECISIONS = (4 * PREC, 16 * PREC)
+
+
+def _test_box(ob, lo, hi, t, bound, prec) -> bool:
+    ev = BoxEvaluator(ob.variables, lo, hi, ob.functions, prec)
     if t == 0:
-        if bound_arb is None:
+        if bound is None:
             return False
         X, _ = ev.eval(ob.goal)
-        return X.is_finite() and bool(X <= bound_arb)
+        return X.is_finite() and bool(X <= _q(bound))
     if 1 <= t <= len(ob.region):
         c = ob.region[t - 1]
         X, _ = ev.eval(c.expr)
@@ -83,19 +89,38 @@ def _test_box(ob, lo, hi, t, bound_arb) -> bool:
     return False
 
 
-def _leaf_passes(ob, lo, hi, t, bound_arb) -> bool:
-    """The leaf's test holds on the whole leaf, shown directly or on a bisection of it."""
-    if not 0 <= t <= len(ob.region) or (t == 0 and bound_arb is None):
+def _read_by_test(ob, t) -> list[int]:
+    """Positions of the variables test ``t``'s expression reads (all of them for a network term,
+    whose inputs are not free symbols): only these are worth splitting."""
+    expr = ob.goal if t == 0 else ob.region[t - 1].expr
+    if ob.functions:
+        return list(range(len(ob.variables)))
+    free = expr.free_symbols
+    read = [k for k, v in enumerate(ob.variables) if v in free]
+    return read or list(range(len(ob.variables)))
+
+
+def _leaf_passes(ob, lo, hi, t, bound: Fraction | None) -> bool:
+    """The leaf's test holds on the whole leaf, at the working precision or a higher one."""
+    return any(_leaf_passes_at(ob, lo, hi, t, bound, prec) for prec in (PREC,) + RETRY_PRECISIONS)
+
+
+def _leaf_passes_at(ob, lo, hi, t, bound: Fraction | None, prec: int) -> bool:
+    """The leaf's test holds on the whole leaf, shown directly or on a bisection of it. The
+    bisection splits only the variables the test reads: a claim tight along one variable (sin x
+    <= 1 + 1e-17) needs narrow boxes in that variable alone."""
+    if not 0 <= t <= len(ob.region) or (t == 0 and bound is None):
         return False
+    split_over = _read_by_test(ob, t)
     stack, spent = [(list(lo), list(hi))], 0
     while stack:
         a, b = stack.pop()
         spent += 1
         if spent > LEAF_SPLIT_BUDGET:
             return False
-        if _test_box(ob, a, b, t, bound_arb):
+        if _test_box(ob, a, b, t, bound, prec):
             continue
-        d = max(range(len(a)), key=lambda k: b[k] - a[k])
+        d = max(split_over, key=lambda k: b[k] - a[k])
         mid = (a[d] + b[d]) * 0.5
         if not a[d] < mid < b[d]:
             return False
@@ -113,7 +138,6 @@ def _check_leaves(args) -> tuple[list[str], int]:
     ob, items, bound, max_failures = args
     fail: list[str] = []
     scalar = 0
-    bound_arb = _q(bound) if bound is not None else None
     by_test: dict[int, list] = {}
     for box, t in items:
         by_test.setdefault(t, []).append(box)
@@ -133,7 +157,7 @@ def _check_leaves(args) -> tuple[list[str], int]:
                 if ok:
                     continue
                 scalar += 1
-                if not _leaf_passes(ob, list(box[0::2]), list(box[1::2]), t, bound_arb):
+                if not _leaf_passes(ob, list(box[0::2]), list(box[1::2]), t, bound):
                     fail.append(f"leaf {list(box)} fails its test {t}")
                     if len(fail) >= max_failures:
                         return fail, scalar

@@ -54,7 +54,10 @@ class Program:
 
 def fraction_enclosure(q: Fraction) -> tuple[float, float]:
     """The tightest float64 interval containing the exact rational q."""
-    f = float(q)  # correctly rounded (CPython int/int true division)
+    try:
+        f = float(q)  # correctly rounded (CPython int/int true division)
+    except OverflowError:   # |q| beyond the float range: the enclosure reaches to infinity
+        f = math.inf if q > 0 else -math.inf
     if math.isinf(f):
         return (math.nextafter(math.inf, 0.0), math.inf) if q > 0 else (-math.inf, math.nextafter(-math.inf, 0.0))
     exact = Fraction(f)

@@ -30,6 +30,18 @@ def is_psd(M: list[list[Fraction]]) -> bool:
     return True
 
 
+def is_pd(M: list[list[Fraction]]) -> bool:
+    """Is the symmetric rational matrix M positive definite? Exact symmetric elimination: every
+    pivot must be positive."""
+    A = [list(r) for r in M]
+    while A:
+        a = A[0][0]
+        if a <= 0:
+            return False
+        A = [[A[i][j] - A[i][0] * A[0][j] / a for j in range(1, len(A))] for i in range(1, len(A))]
+    return True
+
+
 def shifted(M: sp.Matrix, t: Fraction, sign: int) -> list[list[Fraction]]:
     """sign * (M - t I) as Fractions."""
     n = M.rows
