@@ -241,14 +241,18 @@ def test_confirmation_accepts_true_and_rejects_false_violations():
 
 def test_arb_ball_over_a_pole_is_not_finite_and_passes_no_test():
     from cvnl_lang.verify.arb.evaluate import BoxEvaluator
-    from cvnl_lang.verify.arb.recheck import _test_box
+    from cvnl_lang.verify.arb.recheck import RETRY_PRECISIONS, _leaf_passes, _test_box
+    from cvnl_lang.verify.arb.evaluate import PREC
     lo = 70.68583470577035
     ob = Obligation("arb", "local", (x,), {x: (F(lo), F(lo) + F(1, 1000))}, (), sp.tan(x), F(0))
     saved = flint.ctx.prec
     try:
         X, _ = BoxEvaluator(ob.variables, [lo], [lo + 1e-3], {}).eval(sp.tan(x))
         assert not X.is_finite() and not bool(X <= 0) and not bool(X > 0)
-        assert not _test_box(ob, [lo], [lo + 1e-3], 0, flint.arb(10**20))
+        assert not _test_box(ob, [lo], [lo + 1e-3], 0, F(10**20), PREC)
+        for prec in RETRY_PRECISIONS:   # no precision makes a pole finite
+            assert not _test_box(ob, [lo], [lo + 1e-3], 0, F(10**20), prec)
+        assert not _leaf_passes(ob, [lo], [lo + 1e-3], 0, F(10**20))
         X, _ = BoxEvaluator(ob.variables, [lo], [lo], {}).eval(sp.tan(x))
         assert X.is_finite() and bool(X > 1.02e15) and bool(X < 1.03e15)
     finally:
