@@ -130,21 +130,26 @@ def test_compile_accepts_and_stores_levels(tmp_path):
 
 @pytest.mark.slow
 def test_check_in_a_fresh_process_is_fast_and_imports_no_sympy_or_torch():
-    """`cvnlc check` costs well under a second of CPU (start-up included). Wall time is only
-    bounded loosely: the test machine's cores are shared, so wall time measures the neighbours."""
+    """The front end costs well under a second of CPU (start-up included) and imports no sympy;
+    `cvnlc check` adds the linearisation of each subsystem (E250), which imports sympy but never
+    torch, and stays within two seconds of CPU. Wall time is only bounded loosely: the test
+    machine's cores are shared, so wall time measures the neighbours."""
     import resource
 
-    code = ("import sys; from cvnl_lang.cli import main; rc = main(['check', sys.argv[1]]); "
-            "print(rc, 'sympy' in sys.modules, 'torch' in sys.modules)")
+    front_end = ("import sys; from cvnl_lang.semantics import check_model; s, d = check_model(sys.argv[1]); "
+                 "print(int(s is None), 'sympy' in sys.modules, 'torch' in sys.modules)")
+    check = ("import sys; from cvnl_lang.cli import main; rc = main(['check', sys.argv[1]]); "
+             "print(rc, 'sympy' in sys.modules, 'torch' in sys.modules)")
     for ex in EXAMPLES:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        r = subprocess.run([sys.executable, "-c", code, str(ex)], capture_output=True, text=True, cwd=ROOT)
-        wall = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        rc, has_sympy, has_torch = r.stdout.splitlines()[-1].split()
-        assert rc == "0", r.stderr
-        assert has_sympy == "False" and has_torch == "False"
-        assert cpu < 1.0, (ex.name, cpu)
-        assert wall < 10.0, (ex.name, wall)
+        for code, sympy_expected, cpu_limit in ((front_end, "False", 1.0), (check, "True", 2.0)):
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-c", code, str(ex)], capture_output=True, text=True, cwd=ROOT)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+            rc, has_sympy, has_torch = r.stdout.splitlines()[-1].split()
+            assert rc == "0", r.stderr
+            assert has_sympy == sympy_expected and has_torch == "False"
+            assert cpu < cpu_limit, (ex.name, cpu)
+            assert wall < 10.0, (ex.name, wall)

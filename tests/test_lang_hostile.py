@@ -105,7 +105,7 @@ def test_parameters_that_overflow_are_model_errors(tmp_path):
 
 
 def test_the_limits_are_inclusive(tmp_path):
-    ok = _model(tmp_path, _one_state("-x - x^32 + 0 * 2^64 * x + 1e300 * 1e-300 * x", "[-1e6, 1e6]"))
+    ok = _model(tmp_path, _one_state("-x - x^32 + 0 * 2^64 * x - 1e300 * 1e-300 * x", "[-1e6, 1e6]"))
     rc, _, err = _run(["check", str(ok)])
     assert rc == 0, err
 

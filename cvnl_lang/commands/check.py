@@ -1,4 +1,9 @@
-"""`cvnlc check FILE [--json]`: parse and check a model; exit 0 when valid, 3 with diagnostics."""
+"""`cvnlc check FILE [--json]`: parse and check a model; exit 0 when valid, 3 with diagnostics.
+
+After the front end (which imports only lark) finds no error, the isolated subsystems are linearised
+as `verify` will linearise them, so a subsystem whose A_i = Df_i(0) is not Hurwitz (E250), or which
+the derivation cannot linearise exactly (E251, E252), is reported here too. That step imports sympy,
+so it is imported only then."""
 from __future__ import annotations
 
 import json
@@ -35,10 +40,26 @@ def summary(system, diagnostics) -> dict:
     return out
 
 
+def linearisation_diagnostics(system) -> list:
+    """E250 / E251 / E252 of the subsystems of a model the front end accepted (the derivation's own test)."""
+    from cvnl_lang.compiler.passes.derive import stability_diagnostics
+    from cvnl_lang.diagnostics import Diagnostic, Span
+
+    try:
+        return stability_diagnostics(system)
+    except RecursionError:  # as in the front end: nesting beyond what sympy's recursive walks take
+        return [Diagnostic("E213", "the model's expressions nest too deeply to linearise",
+                           Span(system.source, 1, 1, 1, 2),
+                           hint="simplify parameter definitions that build on each other")]
+
+
 def run(args) -> int:
+    from cvnl_lang.exit_codes import EXIT_MODEL, EXIT_OK
     from cvnl_lang.semantics import check_model
 
     system, diagnostics = check_model(args.file)
+    if system is not None:
+        diagnostics = diagnostics + linearisation_diagnostics(system)
     errors = [d for d in diagnostics if d.severity == "error"]
     if args.json:
         print(json.dumps(summary(system, diagnostics), indent=2, sort_keys=False))
@@ -52,4 +73,4 @@ def run(args) -> int:
             n_pairs = len({(c.target, c.source) for c in system.couplings})
             print(f"{args.file}: ok: network {system.network}, {len(system.subsystems)} subsystems, "
                   f"{n_states} states, {n_pairs} couplings; steps: {', '.join(system.strategy.steps) or 'none'}")
-    return 3 if errors else 0
+    return EXIT_MODEL if errors else EXIT_OK

@@ -14,20 +14,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import Diagnostic, DiagnosticBag, ModelError, Span, sort_key
+from cvnl_lang.diagnostics import Diagnostic, DiagnosticBag, ModelError, Span, merge_instances
 
 __all__ = ["load_model", "check_model", "lower_module"]
 
 
 def _dedupe(diags: list[Diagnostic]) -> list[Diagnostic]:
-    """A template instantiated ten times reports its error once."""
-    seen, out = set(), []
-    for d in diags:
-        key = (d.code, d.message, d.span, d.severity)
-        if key not in seen:
-            seen.add(key)
-            out.append(d)
-    return sorted(out, key=sort_key)
+    """A mistake in a loop or a template used ten times is reported once, with its instances in a note."""
+    return merge_instances(diags)
 
 
 def _raise(bag: DiagnosticBag) -> None:

@@ -4,10 +4,10 @@ from __future__ import annotations
 from fractions import Fraction
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import Span
+from cvnl_lang.diagnostics import Instance, Span
 from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, as_int, evaluate
-from cvnl_lang.semantics.values import Const, ListVal, Sym, Value
+from cvnl_lang.semantics.values import Const, ListVal, Sym, Value, ir_text, value_text
 
 MAX_LOOP_ITERATIONS = 100_000
 
@@ -77,8 +77,28 @@ def _matrix(v: Value, span, scope: Scope) -> list[list[Const]]:
     return rows
 
 
+def _binding_text(v: Value) -> str:
+    if isinstance(v, Const):
+        return value_text(v)
+    if isinstance(v, ListVal):
+        return "[" + ", ".join(_binding_text(x) for x in v.items) + "]"
+    return ir_text(v.expr)
+
+
+def binding_label(binding: dict[str, Value]) -> str:
+    """``i = 3`` or ``(i, j) = (1, 2)``: one loop iteration, as a diagnostic's note names it."""
+    names, values = list(binding), [_binding_text(v) for v in binding.values()]
+    if len(names) == 1:
+        return f"{names[0]} = {values[0]}"
+    return f"({', '.join(names)}) = ({', '.join(values)})"
+
+
 def bind_loop(scope: Scope, binding: dict[str, Value], span) -> Scope:
-    inner = scope.child()
+    """The scope of one loop iteration; a diagnostic in it carries the iteration as its instance, after
+    the enclosing one (``D1, k = 2`` for a loop in the template of D1)."""
+    label = binding_label(binding)
+    outer = scope.instance
+    inner = scope.child(instance=Instance(f"{outer.label}, {label}" if outer else label, looped=True))
     for k, v in binding.items():
         inner.values[k] = v
     return inner

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import DiagnosticBag
+from cvnl_lang.diagnostics import DiagnosticBag, Instance
 from cvnl_lang.semantics.values import MAX_DEGREE, MAX_EXPONENT, eval_at_origin, fraction_text, literal_value
 
 # A parameter is substituted wherever it is used and a sum(k in a..b: ...) is expanded, so the
@@ -90,6 +90,11 @@ def _limit_problem(e: ir.Expr) -> tuple[str, str, str | None] | None:
     return None
 
 
+def _coupling_instance(c: ir.CouplingIR) -> Instance:
+    """A loop of couplings reports one term's problem once, with the pairs in a note."""
+    return Instance(f"{c.target} <- {c.source}")
+
+
 def _equation_site(s: ir.SubsystemIR, state: str, eq_spans: dict) -> tuple[object, tuple[str, ...]]:
     """Where to report a problem with an equation: a template's equation at the instantiation."""
     eq = eq_spans.get((s.name, state))
@@ -107,13 +112,13 @@ def check_limits(subsystems: list[ir.SubsystemIR], couplings: list[ir.CouplingIR
                 code, what, note = problem
                 at, notes = _equation_site(s, state, eq_spans)
                 bag.error(code, f"the equation of {s.name}.{state} {what}", at,
-                          notes=notes + ((note,) if note else ()))
+                          notes=notes + ((note,) if note else ()), instance=Instance(s.name))
     for c in couplings:
         problem = _limit_problem(c.expr)
         if problem:
             code, what, note = problem
             bag.error(code, f"the coupling term {c.target} <- {c.source} into {c.state} {what}", c.span,
-                      notes=(note,) if note else ())
+                      notes=(note,) if note else (), instance=_coupling_instance(c))
 
 
 def _residual(e: ir.Expr) -> tuple[bool, str]:
@@ -150,10 +155,12 @@ def check_origin(subsystems: list[ir.SubsystemIR], couplings: list[ir.CouplingIR
                 continue
             at, notes = _equation_site(s, state, eq_spans)
             bag.error("E204", f"f(0) != 0: the equation of {s.name}.{state} is {residual} at the origin", at,
-                      notes=notes, hint="the origin must be an equilibrium; shift coordinates so that f(0) = 0")
+                      notes=notes, hint="the origin must be an equilibrium; shift coordinates so that f(0) = 0",
+                      instance=Instance(s.name))
     for c in couplings:
         zero, residual = _residual(c.expr)
         if not zero:
             bag.error("E205", f"G(0, 0) != 0: the coupling term {c.target} <- {c.source} into {c.state} "
                       f"is {residual} at the origin", c.span,
-                      hint="a coupling term must vanish when both subsystems are at the origin")
+                      hint="a coupling term must vanish when both subsystems are at the origin",
+                      instance=_coupling_instance(c))

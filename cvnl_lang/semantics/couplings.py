@@ -6,6 +6,7 @@ states of i and j (E201 otherwise); inside a coupling template `target` is i and
 from __future__ import annotations
 
 from cvnl_lang.compiler import ir
+from cvnl_lang.diagnostics import did_you_mean
 from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import EvalError, Scope, _suggest, define_param, evaluate, resolve_lvalue
 from cvnl_lang.semantics.binding import bind_arguments, bind_loop, loop_bindings, note
@@ -22,8 +23,9 @@ class CouplingLowering:
             raise scope.error("E210", f"a coupling connects two different subsystems, not {target} to itself",
                               s.span)
         subsystems = scope.subsystems
+        instance = scope.named_instance(f"{target} <- {source}")
         if isinstance(s, nodes.CouplingInline):
-            sc = scope.child(coupling=(target, source))
+            sc = scope.child(coupling=(target, source), instance=instance)
             for d in s.body:
                 try:
                     self._coupling_term(d, sc, target, source, d.span)
@@ -39,7 +41,7 @@ class CouplingLowering:
                                                                   else "import couplings"))
         tpl = ref.template
         inner = Scope(self.bag, subsystems=subsystems, coupling=(target, source), expansions=scope.expansions,
-                      notes=note(s.span, f"coupling {target} <- {source} = {tpl.name}(...)"))
+                      notes=note(s.span, f"coupling {target} <- {source} = {tpl.name}(...)"), instance=instance)
         if bind_arguments(tpl, s.args, scope, inner, s.span) is None:
             return
         self._coupling_body(tpl.body, inner, target, source, s.span)
@@ -63,7 +65,7 @@ class CouplingLowering:
         name = resolve_lvalue(lv, scope)
         if name not in (scope.subsystems or {}):
             raise scope.error("E101", f"unknown subsystem `{name}`", lv.span,
-                              hint=_suggest(name, scope.subsystems or ()))
+                              hint=did_you_mean(name, scope.subsystems or (), "subsystems"))
         return name
 
     def _coupling_term(self, d: nodes.Der, scope: Scope, target: str, source: str, span) -> None:
@@ -76,7 +78,7 @@ class CouplingLowering:
             state_span = arg_span or state_span
         if state not in scope.subsystems[target]:
             raise scope.error("E202", f"subsystem {target} has no state `{state}`", state_span,
-                              hint=f"its states: {', '.join(scope.subsystems[target])}")
+                              hint=did_you_mean(state, scope.subsystems[target], "its states"))
         v = evaluate(d.expr, scope)
         if isinstance(v, ListVal):
             raise scope.error("E209", "a coupling term must be a number expression", d.expr.span)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from fractions import Fraction
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import DiagnosticBag, Span
+from cvnl_lang.diagnostics import DiagnosticBag, Instance, Span, did_you_mean
 from cvnl_lang.syntax import nodes
 from cvnl_lang.syntax.parser import MAX_NAME_LENGTH
 from cvnl_lang.semantics.values import (MAX_EXPONENT, Const, ListVal, Sym, Value, approx, approx_apply,
@@ -65,17 +65,23 @@ class Scope:
     notes: tuple[str, ...] = ()                                   # "in instantiation of ..." context
     failed: frozenset[str] = frozenset()                          # params whose definition had an error
     expansions: Expansions = field(default_factory=Expansions)    # shared by every scope of a model
+    instance: Instance | None = None                              # the loop or template expansion
 
     def child(self, **updates) -> "Scope":
         s = Scope(self.bag, dict(self.values), self.states, self.subsystems, self.coupling,
-                  dict(self.state_params), self.notes, self.failed, self.expansions)
+                  dict(self.state_params), self.notes, self.failed, self.expansions, self.instance)
         for k, v in updates.items():
             setattr(s, k, v)
         return s
 
+    def named_instance(self, label: str) -> Instance:
+        """The instance of a subsystem or coupling declared in this scope: its name says more than the
+        loop variables that made it (``D3`` rather than ``i = 3``)."""
+        return Instance(label, looped=self.instance is not None and self.instance.looped)
+
     def error(self, code: str, message: str, span: Span | None, hint: str | None = None,
               notes: tuple[str, ...] = ()) -> EvalError:
-        self.bag.error(code, message, span, notes=tuple(notes) + self.notes, hint=hint)
+        self.bag.error(code, message, span, notes=tuple(notes) + self.notes, hint=hint, instance=self.instance)
         return EvalError(message)
 
     def visible_names(self) -> list[str]:
@@ -413,7 +419,7 @@ def _subsystem_of(base, scope: Scope) -> str:
         raise scope.error("E212", f"a subsystem's equations use only its own states, not states of `{name}`",
                           base.span, hint="put terms that involve another subsystem in a `coupling`")
     if scope.subsystems is None or name not in scope.subsystems:
-        hint = _suggest(name, scope.subsystems or ())
+        hint = did_you_mean(name, scope.subsystems or (), "subsystems")
         raise scope.error("E101", f"unknown subsystem `{name}`", base.span, hint=hint)
     return name
 
@@ -431,7 +437,7 @@ def _member(e: nodes.Member, scope: Scope) -> Value:
     states = scope.subsystems.get(sub, ()) if scope.subsystems else ()
     if state not in states:
         raise scope.error("E202", f"subsystem {sub} has no state `{state}`", span,
-                          hint=_suggest(state, states) or f"its states: {', '.join(states)}")
+                          hint=did_you_mean(state, states, "its states"))
     return Sym(ir.Var(sub, state))
 
 

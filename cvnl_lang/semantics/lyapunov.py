@@ -43,8 +43,9 @@ def lower_lyapunov(spec: nodes.Lyapunov, scope: Scope, subsystems: dict[str, ir.
     for t in spec.targets:
         n = resolve_lvalue(t, scope)
         if n not in subsystems:
-            from cvnl_lang.semantics.expressions import _suggest
-            raise scope.error("E101", f"unknown subsystem `{n}`", t.span, hint=_suggest(n, subsystems))
+            from cvnl_lang.diagnostics import did_you_mean
+            raise scope.error("E101", f"unknown subsystem `{n}`", t.span,
+                              hint=did_you_mean(n, subsystems, "subsystems"))
         if n in names:
             raise scope.error("E102", f"`{n}` is listed twice", t.span)
         names.append(n)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from cvnl_lang.compiler import ir
-from cvnl_lang.diagnostics import DiagnosticBag, Span
+from cvnl_lang.diagnostics import DiagnosticBag, Span, did_you_mean
 from cvnl_lang.syntax import nodes
 from cvnl_lang.semantics.expressions import (EvalError, Scope, define_param, evaluate, require_const,
                                              resolve_lvalue)
@@ -120,7 +120,7 @@ class _SubsystemBuilder(_BodyWalker):
                     raise sc.error("E209", "a subsystem equation uses `=`; `+=` adds coupling terms", d.span)
                 if name not in own:
                     raise sc.error("E202", f"equation for undeclared state `{name}`", d.target.span,
-                                   hint=f"declared states: {', '.join(own) or 'none'}")
+                                   hint=did_you_mean(name, own, "declared states") or "no state is declared")
                 if name in equations:
                     raise sc.error("E102", f"state `{name}` has two equations", d.span,
                                    notes=(f"first equation at {eq_spans[name]}",))
@@ -197,8 +197,8 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
         name = resolve_lvalue(s.target, scope)
         self._declare(name, s.target.span, scope)
         if isinstance(s, nodes.SubsystemInline):
-            b = _SubsystemBuilder(name, scope, s.span, self.built.eq_spans)
-            inner = scope.child()
+            inner = scope.child(instance=scope.named_instance(name))
+            b = _SubsystemBuilder(name, inner, s.span, self.built.eq_spans)
             b.run(s.body, inner)
             self.built.subsystems.append(b.finish(None, {}))
             return
@@ -212,7 +212,7 @@ class NetworkBuilder(_BodyWalker, CouplingLowering):
                                                                    else "import a module, e.g. `import oscillators`"))
         tpl = ref.template
         inner = Scope(self.bag, notes=note(s.span, f"subsystem {name} = {tpl.name}(...)"),
-                      expansions=scope.expansions)
+                      expansions=scope.expansions, instance=scope.named_instance(name))
         values = bind_arguments(tpl, s.args, scope, inner, s.span)
         if values is None:
             return

@@ -16,13 +16,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-import numpy as np
 import sympy as sp
 
 from cvnl_lang.compiler.ir import SystemIR
 from cvnl_lang.compiler.symbolic import subsystem_field, subsystem_symbols, to_sympy
-from cvnl_lang.diagnostics import DiagnosticBag
+from cvnl_lang.diagnostics import Diagnostic, DiagnosticBag, Instance, ModelError, merge_instances
 
+# numpy is imported where it is used: `cvnlc check` runs only linearise / hurwitz_lyapunov_matrix, and on a
+# Hurwitz model those need sympy alone, which keeps `check` a fraction of a second faster.
 DERIVATION_VERSION = 1
 # Width of the rational eigenvalue enclosures (they are exact brackets; this only controls tightness).
 ENCLOSURE_WIDTH = sp.Rational(1, 10**15)
@@ -199,27 +200,87 @@ def _q_matrix(ir: SystemIR, name: str, n: int, bag: DiagnosticBag) -> sp.Matrix 
 
 
 # ---------------------------------------------------------------- the pass
-def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag, fraction: float | None = None
-                     ) -> SubsystemDerivation | None:
-    """``fraction``: for a subsystem whose model gives no Q, the shift of network_p.py (None: 0)."""
-    from scipy.linalg import solve_continuous_lyapunov
+@dataclass
+class Linearisation:
+    symbols: list[sp.Symbol]
+    f: sp.Matrix
+    A: sp.Matrix            # exact Rational: Df(0)
 
+
+def _simplified(v: sp.Expr) -> sp.Expr:
+    """sp.simplify, skipped for an exact Rational (the common case), which it would return unchanged."""
+    return v if isinstance(v, sp.Rational) else sp.simplify(v)
+
+
+def linearise(ir: SystemIR, name: str, bag: DiagnosticBag) -> Linearisation | None:
+    """f_i and its exact rational linearisation A_i = Df_i(0); E251 / E252 (reported to ``bag``) and None
+    when the origin is no equilibrium or A_i is not rational."""
     sub = ir.subsystem(name)
     x = subsystem_symbols(sub)
     f = subsystem_field(sub)
     at_zero = {s: 0 for s in x}
     f0 = f.subs(at_zero)
-    if any(sp.simplify(v) != 0 for v in f0):
+    if any(_simplified(v) != 0 for v in f0):
         bag.error(E_NOT_EQUILIBRIUM, f"the origin is not an equilibrium of subsystem {name}: f(0) = {list(f0)}",
-                  sub.span, hint="shift the states so that the equilibrium is at 0")
+                  sub.span, hint="shift the states so that the equilibrium is at 0", instance=Instance(name))
         return None
     J = f.jacobian(x)
-    A = J.subs(at_zero).applyfunc(sp.simplify)
+    A = J.subs(at_zero).applyfunc(_simplified)
     if not _is_rational_matrix(A):
         bag.error(E_IRRATIONAL_LINEARISATION,
                   f"the linearisation of subsystem {name} at 0 has non-rational entries {A.tolist()}", sub.span,
-                  notes=("exact Lyapunov matrices need a rational A_i = Df_i(0)",))
+                  notes=("exact Lyapunov matrices need a rational A_i = Df_i(0)",), instance=Instance(name))
         return None
+    return Linearisation(x, f, A)
+
+
+def hurwitz_lyapunov_matrix(ir: SystemIR, name: str, A: sp.Matrix, Q: sp.Matrix, bag: DiagnosticBag
+                            ) -> sp.Matrix | None:
+    """The exact P > 0 with A^T P + P A = -Q, or E250 (reported to ``bag``) and None: for Q > 0 such a P
+    exists iff A is Hurwitz. An eigenvalue on the imaginary axis makes the equation singular or P not
+    positive definite, so a linearisation that is stable but not exponentially stable is rejected too:
+    the method needs exponential stability of every isolated subsystem."""
+    P = solve_lyapunov_exact(A, Q)
+    if P is not None and is_positive_definite_exact(P):
+        return P
+    import numpy as np
+
+    eigenvalues = np.linalg.eigvals(np.array(A.tolist(), dtype=float))
+    notes = [f"eigenvalues of A (float): {', '.join(f'{v:.6g}' for v in eigenvalues)}"]
+    scale = max(1.0, float(np.max(np.abs(eigenvalues))))
+    rightmost = float(np.max(eigenvalues.real))
+    if abs(rightmost) <= 1e-9 * scale:
+        notes.append("the rightmost eigenvalue lies on the imaginary axis (to float precision): the origin may be "
+                     "stable, but the linearisation cannot show the exponential stability the method needs")
+    bag.error(E_NOT_HURWITZ, f"the linearisation A = Df(0) of subsystem {name} is not Hurwitz",
+              ir.subsystem(name).span, notes=tuple(notes),
+              hint="the method needs an exponentially stable origin for every isolated subsystem",
+              instance=Instance(name))
+    return None
+
+
+def stability_diagnostics(ir: SystemIR) -> list[Diagnostic]:
+    """What the derivation rejects in the isolated subsystems (E250 not Hurwitz, E251, E252), without its
+    Q, P or coupling work: for `cvnlc check`. Whether A is Hurwitz does not depend on Q (any Q > 0 has a
+    P > 0 iff A is Hurwitz), so Q = I decides it exactly as `derive` does with the model's Q."""
+    bag = DiagnosticBag()
+    for sub in ir.subsystems:
+        lin = linearise(ir, sub.name, bag)
+        if lin is not None:
+            hurwitz_lyapunov_matrix(ir, sub.name, lin.A, sp.eye(len(lin.symbols)), bag)
+    return merge_instances(bag.items)
+
+
+def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag, fraction: float | None = None
+                     ) -> SubsystemDerivation | None:
+    """``fraction``: for a subsystem whose model gives no Q, the shift of network_p.py (None: 0)."""
+    import numpy as np
+    from scipy.linalg import solve_continuous_lyapunov
+
+    lin = linearise(ir, name, bag)
+    if lin is None:
+        return None
+    x, f, A = lin.symbols, lin.f, lin.A
     Q = _q_matrix(ir, name, len(x), bag)
     if Q is None:
         return None
@@ -236,12 +297,8 @@ def derive_subsystem(ir: SystemIR, name: str, bag: DiagnosticBag, fraction: floa
                       f"({fraction:g} of -max Re eig(A)), so Q = I + 2 alpha P")
         else:
             Q, choice = sp.eye(len(x)), "Q = identity (no Q in the model)"
-    P = solve_lyapunov_exact(A, Q)
-    if P is None or not is_positive_definite_exact(P):
-        eig = ", ".join(f"{v:.6g}" for v in np.linalg.eigvals(A_float))
-        bag.error(E_NOT_HURWITZ, f"the linearisation A = Df(0) of subsystem {name} is not Hurwitz", sub.span,
-                  notes=(f"eigenvalues of A (float): {eig}",),
-                  hint="the method needs an exponentially stable origin for every isolated subsystem")
+    P = hurwitz_lyapunov_matrix(ir, name, A, Q, bag)
+    if P is None:
         return None
     Q_float = np.array(Q.tolist(), dtype=float)
     # scipy solves a X + X a^H = q, so pass a = A^T, q = -Q.
@@ -288,12 +345,15 @@ def derive(ir: SystemIR) -> "Derivation":
         d = derive_subsystem(ir, s.name, bag, fraction)
         if d is not None:
             subs[s.name] = d
-    bag.raise_if_errors()
+    if bag.has_errors:
+        raise ModelError(merge_instances(bag.items))   # a template used in a loop: one diagnostic
     return Derivation(ir.network, subs, cps)
 
 
 def _network_fraction(ir: SystemIR, cps: dict) -> float | None:
     """network_p.py's shift for the subsystems without a Q (None when every subsystem has one)."""
+    import numpy as np
+
     auto = [s.name for s in ir.subsystems if _q_matrix(ir, s.name, len(s.states), DiagnosticBag()) == AUTO_Q]
     if not auto:
         return None
