@@ -139,6 +139,13 @@ def test_a_quadratic_candidate_that_is_not_positive_definite_is_rejected(run, tm
     assert not report.ok and "not positive definite" in report.failure, report.failure
 
 
+def test_a_region_with_a_zero_level_is_not_a_region(run, tmp_path):
+    def vacuous(cert):
+        cert["region"]["B"]["level"] = "0"
+    report = check_run(str(_forge(run, tmp_path, vacuous)), leaves=False)
+    assert not report.ok and "level of B is not positive" in report.failure, report.failure
+
+
 def test_repeated_coupling_entries_add_up_as_the_language_means(run, tmp_path):
     """Two entries of one (target, source, state) are the sum `der x += a; der x += b`: the checker
     reads the model they make, so doubling a coupling's term is checked as the doubled model."""

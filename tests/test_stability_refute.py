@@ -11,9 +11,12 @@ import sympy as sp
 
 from cvnl_lang.cli import main
 from cvnl_lang.verify.stability import diagnose
-from cvnl_lang.verify.stability.diagnose import NOT_STABLE, TRY_INSTEAD, diagnose_local_failure
+from cvnl_lang.verify.stability.diagnose import NOT_STABLE, diagnose_local_failure
+from cvnl_lang.verify.stability import refute_if_unstable
 from cvnl_lang.verify.stability.enclose import enclose_eigenvalue
 from cvnl_lang.verify.stability.linearise import network_jacobian
+from cvnl_lang.verify.stability.record import arb_interval, stated_box
+from cvnl_lang.verify.stability.smooth import not_smooth_at_origin
 
 PAIR = """network pair {{
   subsystem A {{
@@ -88,6 +91,7 @@ def test_symmetric_coupling_past_the_decay_is_refuted(tmp_path, k, eigenvalue):
     assert cert["result"] == "refuted"
     lin = cert["linearisation"]
     assert lin["proved_unstable"] is True
+    assert lin["stage"] == "before the steps" and cert["steps"] == []   # refuted ahead of Step 0 and 1
     assert lin["rightmost"]["real"] == pytest.approx(eigenvalue, abs=1e-12)
     assert set(lin["mode"]) == {"A", "B"}   # the mode (1, 1) is shared equally
     refutation = next(n for n in cert["notes"] if n.startswith("refuted:"))
@@ -129,7 +133,7 @@ def test_stable_linearisation_explains_the_failing_rows(tmp_path):
     notes = "\n".join(cert["notes"])
     assert "the linearised network is stable (rightmost eigenvalue ≈ -0.552786" in notes
     assert "rows of Λ that fail (paper gain bounds): A (Λ_ii >= 0" in notes
-    assert TRY_INSTEAD in notes
+    assert "local_gains" in notes    # what to try instead (checked by run/guidance.py)
     assert cert["linearisation"]["proved_unstable"] is False
 
 
@@ -202,12 +206,12 @@ def _ring_derivation(count: int, gain: Fraction):
     A = sp.Matrix([[0, 1], [-1, -1]])
     symbols = {i: list(sp.symbols(f"S{i}.x S{i}.y")) for i in range(count)}
     for i in range(count):
-        subsystems[f"S{i}"] = SimpleNamespace(symbols=symbols[i], A=A)
+        subsystems[f"S{i}"] = SimpleNamespace(symbols=symbols[i], A=A, f=A * sp.Matrix(symbols[i]))
     for i in range(count):
         for j in ((i - 1) % count, (i + 1) % count):
             xt, xs = symbols[i], symbols[j]
             G = sp.Matrix([0, sp.Rational(gain.numerator, gain.denominator) * xs[0]])
-            couplings[(f"S{i}", f"S{j}")] = SimpleNamespace(DG=G.jacobian(xt + xs), variables=xt + xs)
+            couplings[(f"S{i}", f"S{j}")] = SimpleNamespace(G=G, DG=G.jacobian(xt + xs), variables=xt + xs)
     return SimpleNamespace(subsystems=subsystems, couplings=couplings)
 
 
@@ -218,6 +222,18 @@ def test_network_jacobian_of_the_ring_is_exact():
     dense = jac.matrix.toarray()
     assert dense[1, 0] == -1 and dense[1, 2] == 0.6 and dense[1, 4] == 0.6 and dense[0, 2] == 0
     assert jac.entries[(1, 2)] == Fraction(3, 5)
+
+
+def test_a_refutation_after_step_1_states_what_recheck_re_derives():
+    der = _ring_derivation(4, Fraction(6, 10))
+    result = diagnose_local_failure(der, list(der.subsystems), None)
+    assert result.result == "refuted"
+    record = result.data["refutation"]
+    assert record["linearisation"]["states"][:3] == ["S0.x", "S0.y", "S1.x"]
+    jac = network_jacobian(der, list(der.subsystems))
+    assert {(i, j): Fraction(v) for i, j, v in record["linearisation"]["entries"]} == jac.entries
+    (re_lo, re_hi), (im_lo, im_hi) = ([Fraction(v) for v in record["eigenvalue"][k]] for k in ("real", "imag"))
+    assert 0 < re_lo < (-1 + 1.8 ** 0.5) / 2 < re_hi and im_lo < 0 < im_hi
 
 
 @pytest.mark.slow
@@ -231,3 +247,44 @@ def test_a_600_state_ring_is_refuted_in_seconds():
     assert result.data["rightmost"]["real"] == pytest.approx((-1 + 1.8 ** 0.5) / 2, abs=1e-9)
     assert len(result.data["mode"]) == 3   # spread evenly over the ring: the top few are named
     assert wall < 30, f"the diagnosis took {wall:.1f} s"
+
+
+# ------------------------------------------------------------------ smoothness and the stated box
+
+def test_a_non_smooth_network_is_never_refuted(tmp_path):
+    # abs(A.z) has no derivative at 0 (sympy's sign(0) = 0 would give the unstable [[-1, 1.5], [1.5, -1]]):
+    # Lyapunov's indirect method does not apply, so nothing is refuted on the linearisation
+    from cvnl_lang.compiler.load import load_ir
+    from cvnl_lang.compiler.passes.derive import derive
+    model = tmp_path / "rough.net"
+    model.write_text(PAIR.format(k="1.5", k_back="1.5", options="").replace(
+        "der z += 1.5 * A.z", "der z += 1.5 * A.z + 0.5 * abs(A.z)"))
+    ir = load_ir(model)
+    der = derive(ir)
+    names = [s.name for s in ir.subsystems]
+    assert refute_if_unstable(der, names) is None
+    result = diagnose_local_failure(der, names, None)
+    assert result.result == "unknown"
+    assert "not smooth near the origin" in result.notes[0] and "refutation" not in result.data
+
+
+_X = sp.Symbol("x", real=True)
+
+
+@pytest.mark.parametrize("expr, smooth", [
+    (sp.sqrt(1 + _X ** 2) + sp.log(2 + _X) + 1 / (1 + _X) + sp.tan(_X + 1) + sp.Abs(1 + _X), True),
+    (sp.sin(_X) * sp.exp(_X) + sp.tanh(_X) + sp.atan(_X ** 3) + sp.cos(_X) ** 2, True),
+    (sp.sqrt(_X ** 2), False), (sp.Abs(_X), False), (sp.log(1 + _X) + sp.log(_X), False), (1 / _X, False),
+    (_X ** sp.Rational(3, 2), False), (sp.tan(_X + sp.pi / 2), False)])
+def test_smoothness_at_the_origin(expr, smooth):
+    assert (not_smooth_at_origin([expr], [_X]) is None) is smooth
+
+
+def test_the_stated_box_holds_the_enclosure_and_stays_right_of_zero():
+    for mid, rad in ((Fraction(4, 7), Fraction(1, 10 ** 15)), (Fraction(1, 10 ** 9), Fraction(1, 10 ** 12))):
+        ball = flint.arb(flint.fmpq(mid.numerator, mid.denominator), flint.fmpq(rad.numerator, rad.denominator))
+        lo, hi = arb_interval(ball)
+        assert lo <= mid - rad and mid + rad <= hi
+        (re_lo, re_hi), (im_lo, im_hi) = stated_box((lo, hi), (Fraction(0), Fraction(0)))
+        assert 0 < re_lo <= lo and hi <= re_hi and im_lo < 0 < im_hi
+        assert re_hi - re_lo < Fraction(1, 10 ** 5)

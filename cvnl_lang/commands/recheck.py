@@ -2,9 +2,11 @@
 
 CERT is a run directory or its certificate.json: the checker re-derives every level of the
 certified region from the answers by the paper's propositions and re-checks each answer it uses
-with arb ball arithmetic. A ``cvnl.recheck/1`` bundle (``cvnl_lang.verify.arb.bundle``) holds
-leaf certificates only: each is re-checked on its own. Exit 0 when everything is re-derived,
-1 when something is rejected (the first failing step is named), 3 when the file is unreadable.
+with arb ball arithmetic; of a refuted run it re-derives the refutation (the exact linearisation
+of the model and an eigenvalue proved in Re > 0). A ``cvnl.recheck/1`` bundle
+(``cvnl_lang.verify.arb.bundle``) holds leaf certificates only: each is re-checked on its own.
+Exit 0 when everything is re-derived, 1 when something is rejected (the first failing step is
+named), 3 when the file is unreadable.
 """
 from __future__ import annotations
 
@@ -88,7 +90,10 @@ def _check_claim(args, data: dict, jobs: int) -> int:
     else:
         for line in report.conclusions:
             print(f"derived: {line}")
-        if report.ok:
+        if report.ok and data.get("result") == "refuted":
+            print("recheck: the refutation is re-derived (the model's exact linearisation, its eigenvalue "
+                  "proved with arb)")
+        elif report.ok:
             print(f"recheck: the claim is re-derived ({report.answers_used} of {report.answers_listed} answers used, "
                   "each re-checked with arb)")
         else:

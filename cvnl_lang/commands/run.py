@@ -38,6 +38,13 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from cvnl_lang import progress
+    with progress.session():
+        return _run(args)
+
+
+def _run(args) -> int:
+    from cvnl_lang import progress
     from cvnl_lang.commands.verify import machine_jobs, recheck_run
     from cvnl_lang.compiler.load import load_ir
     from cvnl_lang.verify.run.job import verify_model
@@ -51,6 +58,10 @@ def run(args) -> int:
         from cvnl_lang.verify.executors import DaskExecutor
         executor = DaskExecutor(args.scheduler)
     wants_neural = any(ly.kind == "neural" for ly in ir.lyapunov) and "reach(neural)" in ir.strategy.steps
+    rounds = _rounds(args, ir) if wants_neural else 0
+    if rounds:
+        progress.current().section(f"round 0 of {rounds}: " + ("nets trained for each subsystem alone"
+                                   if weights is None else f"the nets in {weights}") + ", then verification")
     if wants_neural and weights is None:
         from cvnl_lang.train.runner import train_all
         overrides = {k: getattr(args, k) for k in ("epochs", "collocation", "data") if getattr(args, k) is not None}
@@ -59,11 +70,14 @@ def run(args) -> int:
 
     def verify(weights_dir, final=True, estimates=None):
         estimates = final if estimates is None else estimates
+        # a round's verification is not the end of the job: its result line is the round's line
+        console = None if final else _RoundConsole()
+        progress.current().enter("verification: deriving the model, loading the candidates")
         return verify_model(Path(args.model), out, weights=weights_dir, search=args.search, timeout=args.timeout,
                             plots=final and not args.no_plots, estimates=estimates and not args.no_estimates, ir=ir,
-                            jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor).exit_code
+                            jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
+                            console=console).exit_code
 
-    rounds = _rounds(args, ir) if wants_neural else 0
     # before coupling-aware rounds: no plots, but the estimates (the first round may aim at their limit)
     rc = verify(weights, final=not rounds, estimates=True)
     if rounds:
@@ -71,6 +85,23 @@ def run(args) -> int:
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())
     return rc
+
+
+class _RoundConsole:
+    """``verify_model``'s console for the verification of a round: its lines go out as they do
+    without a console, except the closing "result: ..." line, which would read like the end of the
+    job (``run_rounds`` says "round k: ..." instead; the final verification prints it once)."""
+
+    RESULT_PREFIX = "result: "
+
+    def print(self, text="", *args, **kwargs):
+        if str(text).startswith(self.RESULT_PREFIX):
+            return
+        print(text, *args, **kwargs)
+
+    def status(self, *args, **kwargs):
+        from rich.console import Console
+        return Console(stderr=True).status(*args, **kwargs)
 
 
 def _rounds(args, ir) -> int:
@@ -92,15 +123,14 @@ def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor, round
     import sys
     from cvnl_lang.commands.verify import machine_jobs
     from cvnl_lang.train.coupled import run_rounds
+    from cvnl_lang import progress
     history, best = run_rounds(ir, out, rounds=rounds, weights=weights,
                                jobs=args.jobs or machine_jobs(), executor=executor,
                                verify=lambda wdir: verify(wdir, final=False),
                                options={"target": args.round_target})
-    for r in history:
-        print(f"round {r.round}: {r.result}, area {r.area:.2f}"
-              + (f" (fine-tuning {r.train_s:.0f} s, verification {r.verify_s:.0f} s)" if r.round else ""),
-              file=sys.stderr)
-    print(f"final certificate: round {best.round} (nets in {best.weights})", file=sys.stderr)
+    areas = ", ".join(f"round {r.round} {r.result} {r.area:.2f}" for r in history)
+    print(f"rounds: {areas}; final certificate: round {best.round} (nets in {best.weights})", file=sys.stderr)
+    progress.current().section(f"final: verifying round {best.round}'s nets for the certificate, report and plots")
     return verify(best.weights, final=True)
 
 

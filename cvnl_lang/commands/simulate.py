@@ -25,8 +25,18 @@ def run(args) -> int:
     if cert.get("result") != "certified":
         print(f"the certificate's result is {cert.get('result')!r}: nothing certified to simulate")
         return 2
-    r = simulate_certificate(cert, args.samples, args.samples, args.seed, args.horizon)
+    from cvnl_lang.verify.simulate import EmptyRegion
+    try:
+        r = simulate_certificate(cert, args.samples, args.samples, args.seed, args.horizon)
+    except EmptyRegion as e:
+        print(f"nothing to simulate: {e}")
+        return 2
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelError([Diagnostic("E401", f"the certificate at {path} cannot be simulated: "
+                                             f"{type(e).__name__}: {e}")]) from None
     print(f"inside the certified set: {r['inside_converged']}/{r['inside']} trajectories converged")
+    if r.get("note"):
+        print(f"note: {r['note']}")
     print(f"just outside it (V_i <= 2 level_i, some i outside): {r['outside_converged']}/{r['outside']} converged "
           f"(the certificate is conservative where these converge)")
     print(json.dumps(r))

@@ -18,7 +18,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--epochs", type=int, help="override the number of epochs (smoke runs)")
     parser.add_argument("--collocation", type=int, help="override the collocation points per epoch")
     parser.add_argument("--data", type=int, help="override the number of trajectory data points")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars or lines (progress lines: heartbeat every "
+                             "CVNL_PROGRESS_INTERVAL seconds, default 30)")
     parser.add_argument("--no-amortise", action="store_true",
                         help="train every instance of a template from scratch (default: instances after the "
                              "first fine-tune from a trained neighbour)")
@@ -42,9 +43,12 @@ def run(args) -> int:
     if args.scheduler:
         from cvnl_lang.verify.executors import DaskExecutor
         executor = DaskExecutor(args.scheduler)
+    from cvnl_lang import progress
     try:
-        paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
-                          preset=args.preset, executor=executor, amortised=not args.no_amortise)
+        # --no-progress: no bars, no progress lines, no heartbeat
+        with progress.session(enabled=not args.no_progress):
+            paths = train_all(ir, out, jobs=args.jobs, overrides=overrides or None, progress=not args.no_progress,
+                              preset=args.preset, executor=executor, amortised=not args.no_amortise)
     finally:
         if executor is not None:
             executor.close()

@@ -32,10 +32,12 @@ def run(args) -> int:
     if args.scheduler:
         from cvnl_lang.verify.executors import DaskExecutor
         executor = DaskExecutor(args.scheduler)
-    rc = verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
-                      search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots, estimates=not args.no_estimates,
-                      jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
-                      incremental=args.incremental).exit_code
+    from cvnl_lang import progress
+    with progress.session():
+        rc = verify_model(Path(args.model), Path(args.out), weights=Path(args.weights) if args.weights else None,
+                          search=args.search, solver=args.solver, timeout=args.timeout, plots=not args.no_plots,
+                          estimates=not args.no_estimates, jobs=args.jobs, fallback_jobs=machine_jobs(),
+                          executor=executor, incremental=args.incremental).exit_code
     if rc == 0 and getattr(args, "recheck", False):
         rc = recheck_run(Path(args.out), args.jobs or machine_jobs())
     return rc

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cvnl_lang.report.set_plots import certified_sets, sets_figure
+from cvnl_lang.report.set_plots import certified_sets, missing_set_note, sets_figure
 
 
 def _save(fig, path: Path) -> list[Path]:
@@ -24,9 +24,25 @@ def _save(fig, path: Path) -> list[Path]:
     return out
 
 
+def chains_to_plot(outcome) -> list:
+    """The reach steps whose chain the convergence plot draws: the best certified one of each kind."""
+    return [st for st in outcome.steps
+            if st.ok and st.detail and st.detail.get("chain") is not None and st.detail.get("kind_best")]
+
+
+def plot_notes(outcome) -> list[str]:
+    """What the plots leave out, and why (the report lists these beside the plots)."""
+    notes = []
+    if not chains_to_plot(outcome):
+        notes.append("no convergence plot: no reach step certified a chain"
+                     + ("" if getattr(outcome, "result", None) in ("certified", None) else f" (result {outcome.result})"))
+    return notes
+
+
 def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None) -> list[Path]:
     """truth_masks: the report's simulation estimates per subsystem (``build_report``'s
-    ``_truth_masks``), drawn as boundaries on the 2-D plots."""
+    ``_truth_masks``), drawn as boundaries on the 2-D plots. A run with no certified reach chain
+    gets no convergence plot (an empty one said nothing); one left by an earlier run is removed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -35,30 +51,36 @@ def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None) -> li
     plot_dir.mkdir(parents=True, exist_ok=True)
     written = []
     final_kind_levels: dict = {}
-    for st in outcome.steps:
-        if st.ok and st.levels and st.detail.get("kind_best"):
-            kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
-            final_kind_levels[kind] = st.levels
+    for st in chains_to_plot(outcome):
+        kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
+        final_kind_levels[kind] = st.levels
     truth = truth_masks or {}
     for sub in ctx.ir.subsystems:
         sets = certified_sets(outcome, ctx.candidates, sub.name, final_kind_levels)
-        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name))
+        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name),
+                          note=missing_set_note(outcome, sets))
         written += _save(fig, plot_dir / f"sets_{sub.name}")
         plt.close(fig)
+    chains = chains_to_plot(outcome)
+    if not chains:
+        for ext in ("png", "pdf"):
+            (plot_dir / f"convergence.{ext}").unlink(missing_ok=True)
+        return written
     fig, ax = plt.subplots(figsize=(6, 4))
-    for st in outcome.steps:
-        ch = st.detail.get("chain") if st.detail else None
-        if ch is None or not st.ok or not st.detail.get("kind_best"):
-            continue
-        for n in ch.levels[0]:
-            seq = np.array([float(lv[n]) for lv in ch.levels]) / float(ch.levels[0][n])
-            ax.plot(range(len(seq)), seq, marker=".", lw=1, label=f"{st.name} {n}" if len(ch.levels[0]) <= 4 else None)
-        ax.plot([], [], label=st.name)
+    for st in chains:
+        ch = st.detail["chain"]
+        starts = {n: float(v) for n, v in ch.levels[0].items() if float(v) > 0}  # a ratio needs a start
+        named = len(starts) <= 4
+        for k, n in enumerate(starts):
+            seq = np.array([float(lv[n]) for lv in ch.levels]) / starts[n]
+            # one legend entry per subsystem when there are few, else one per step (its first line)
+            label = f"{st.name} {n}" if named else (f"{st.name} ({len(starts)} subsystems)" if k == 0 else None)
+            ax.plot(range(len(seq)), seq, marker=".", lw=1, label=label)
     ax.set_xlabel("reach iteration m")
     ax.set_ylabel("level / start level")
     ax.set_yscale("log")
     ax.set_title("reach iterations (Jacobi): inner levels per subsystem")
-    if ax.get_legend_handles_labels()[0]:  # no certified reach step: nothing to name
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
     written += _save(fig, plot_dir / "convergence")

@@ -29,8 +29,10 @@ class CertifiedSet:
 
 
 def certified_sets(outcome, candidates, name: str, final_kind_levels: dict) -> list[CertifiedSet]:
-    """Every candidate's isolated set, then its interconnected one where a step certified it."""
+    """Every candidate's isolated set, then its interconnected one where a step certified it: a
+    reach chain's, or the region itself where no reach step of its kind did (Step 1's set)."""
     out = []
+    region = (getattr(outcome, "region", None) or {}).get(name) or {}
     for kind, per in outcome.isolated.items():
         if kind not in candidates or not per[name].ok:
             continue
@@ -38,18 +40,35 @@ def certified_sets(outcome, candidates, name: str, final_kind_levels: dict) -> l
         out.append(CertifiedSet(kind, "isolated", float(per[name].outer), col, "--"))
         if kind in final_kind_levels:
             out.append(CertifiedSet(kind, "interconnected", float(final_kind_levels[kind][name]), col, "-"))
+        elif region.get("candidate") == kind and region.get("level") is not None:
+            out.append(CertifiedSet(kind, f"interconnected ({region.get('step') or 'region'})",
+                                    float(region["level"]), col, "-"))
     return out
 
 
-def sets_figure(plt, network: str, sub, sets: list[CertifiedSet], candidates, truth: dict | None = None):
+def missing_set_note(outcome, sets: list[CertifiedSet]) -> str | None:
+    """The figure's note when it shows no interconnected set, with why."""
+    if any(s.role.startswith("interconnected") for s in sets):
+        return None
+    why = getattr(outcome, "reason", None) or f"result {getattr(outcome, 'result', 'unknown')}"
+    return f"no interconnected set certified: {why}"
+
+
+def sets_figure(plt, network: str, sub, sets: list[CertifiedSet], candidates, truth: dict | None = None,
+                note: str | None = None):
     """truth: for 2-D subsystems, the simulation estimates of report/truth.py ({"isolated": (axes,
-    points, mask), "limit": (axes, mask) or None}), drawn as dotted boundaries."""
+    points, mask), "limit": (axes, mask) or None}), drawn as dotted boundaries. note: a line under
+    the figure (what it leaves out, and why)."""
     n = len(sub.states)
     if n == 1:
-        return _interval_figure(plt, network, sub, sets, candidates)
-    if n == 2:
-        return _plane_figure(plt, network, sub, sets, candidates, truth)
-    return _slices_figure(plt, network, sub, sets, candidates)
+        fig = _interval_figure(plt, network, sub, sets, candidates)
+    elif n == 2:
+        fig = _plane_figure(plt, network, sub, sets, candidates, truth)
+    else:
+        fig = _slices_figure(plt, network, sub, sets, candidates)
+    if note:
+        fig.text(0.5, 0.005, note, ha="center", va="bottom", fontsize=6.5, wrap=True, color="0.3")
+    return fig
 
 
 def _contour(ax, x, y, Z, s: CertifiedSet) -> str:
@@ -126,9 +145,11 @@ def _interval_figure(plt, network, sub, sets, candidates):
             values[s.kind] = values_at(candidates[s.kind][n], x[:, None])
         ax.broken_barh([(lo, hi - lo)], (y - 0.35, 0.7), facecolors="0.92", edgecolors="0.6")
         spans = [(a, b - a) for a, b in _runs(x, values[s.kind] <= s.level)]
-        ax.broken_barh(spans, (y - 0.25, 0.5), facecolors=s.color, alpha=0.45 if s.role == "isolated" else 0.9,
-                       hatch="//" if s.role == "isolated" else None, edgecolors=s.color)
-    ax.set_yticks(range(len(rows)), [s.label for s in rows], fontsize=7)
+        if spans:
+            ax.broken_barh(spans, (y - 0.25, 0.5), facecolors=s.color, alpha=0.45 if s.role == "isolated" else 0.9,
+                           hatch="//" if s.role == "isolated" else None, edgecolors=s.color)
+    labels = [s.label + ("" if _runs(x, values[s.kind] <= s.level) else " (too small to draw)") for s in rows]
+    ax.set_yticks(range(len(rows)), labels, fontsize=7)
     ax.set_ylim(-0.6, max(1, len(rows)) - 0.4)
     pad = 0.03 * (hi - lo)
     ax.set_xlim(lo - pad, hi + pad)

@@ -67,7 +67,7 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
                      "area": areas, "total_area": sum(areas.values()) if areas else 0.0,
                      "wall_s": st.wall_s, "chosen": bool(st.detail.get("chosen")),
                      "iterations": len(st.detail["chain"].levels) - 1 if st.detail.get("chain") else None,
-                     "reason": st.detail.get("reason")})
+                     "reason": st.detail.get("reason"), "rejected": st.detail.get("rejected")})
     final = {n: {"candidate": r["candidate"], "level": _lv(r["level"])} for n, r in outcome.region.items()}
     final_measures = {}
     for n, r in outcome.region.items():
@@ -82,7 +82,11 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
             "queries": len(outcome.ledger.entries), "memo_hits": outcome.ledger.hits,
             "decided": len(outcome.ledger.decided), "from_cache": outcome.ledger.cached,
             "twinned": outcome.ledger.twinned,
-            "decided_ids": sorted({e.id for e in outcome.ledger.decided})}
+            "decided_ids": sorted({e.id for e in outcome.ledger.decided}),
+            "reason": getattr(outcome, "reason", None), "negligible": dict(getattr(outcome, "negligible", {}) or {}),
+            "guidance": outcome.guidance.to_json() if getattr(outcome, "guidance", None) is not None else None}
+    from cvnl_lang.report.plots import plot_notes
+    rep["plot_notes"] = plot_notes(outcome)
     est = truth_estimates(ctx, final_area) if estimates else \
         {"estimate": True, "error": "skipped (--no-estimates)", "subsystems": {}, "total": {}}
     from cvnl_lang.report.truth import public
@@ -123,10 +127,13 @@ def _caption(rep: dict, names: list[str]) -> str:
 def render_markdown(rep: dict) -> str:
     names = rep["subsystems"]
     label = rep["total_label"]
-    out = [f"# cvnl verification report: {rep['network']}", "", f"**Result: {rep['result']}**", ""]
+    out = [f"# cvnl verification report: {rep['network']}", "", _result_headline(rep), ""]
     summary = "Sum of certified measures" if label == "sum of measures" else "Total certified " + label.split()[-1]
     out.append(f"{summary} (interconnected, final): **{rep['final_total_area']:.2f}**; "
-               f"wall time {rep['wall_s']:.1f} s; {rep['queries']} verifier queries ({rep['memo_hits']} memo hits, "
+               f"wall time of the verification steps {rep['wall_s']:.1f} s (Step 0 to the last step, with any checks "
+               "of other settings; loading the model and writing this report, the plots and the files come on top: "
+               "the command line prints the whole); "
+               f"{rep['queries']} verifier queries ({rep['memo_hits']} memo hits, "
                f"{rep['from_cache']} from the answer cache, {rep.get('twinned', 0)} renamed from an identical "
                f"subsystem's, {rep['decided']} decided in this run).")
     out.append("")
@@ -138,7 +145,8 @@ def render_markdown(rep: dict) -> str:
         area = "–" if r.get("total_area") is None else f"{r['total_area']:.2f}"
         wall = "–" if r.get("wall_s") is None else f"{r['wall_s']:.1f}"
         ok = {True: "yes", False: "no", None: ""}[r.get("ok", True)]
-        name = r["step"] + (" (chosen)" if r.get("chosen") else "")
+        name = r["step"] + (" (chosen)" if r.get("chosen") else "") + \
+            (f" (not used: {r['rejected']})" if r.get("rejected") else "")
         out.append(f"| {name} | {ok} | {scale} | {area} | {wall} | {lv} |")
     out += ["", _caption(rep, names), ""]
     out += _final_table(rep, names)
@@ -146,9 +154,42 @@ def render_markdown(rep: dict) -> str:
         out += [""] + _truth_table(rep, names)
     if rep.get("simulation"):
         out += [""] + _simulation_lines(rep["simulation"])
+    if rep.get("guidance"):
+        out += [""] + _guidance_lines(rep["guidance"])
+    if rep.get("plot_notes"):
+        out += ["", "Plots (plots/, when drawn): " + "; ".join(rep["plot_notes"]) + "."]
     if rep["notes"]:
         out += ["", "Notes:"] + [f"- {n}" for n in rep["notes"]]
     return "\n".join(out) + "\n"
+
+
+def _result_headline(rep: dict) -> str:
+    """**Result: certified**, with the reason of any other result and the subsystems whose
+    certified set is negligible (run/region.py)."""
+    from cvnl_lang.verify.run.region import NEGLIGIBLE_SHARE, negligible_text
+    line = f"**Result: {rep['result']}**"
+    if rep["result"] != "certified" and rep.get("reason"):
+        line += f": {rep['reason']}"
+    elif rep["result"] == "certified" and rep.get("negligible"):
+        line += (f", but **negligible**: {negligible_text(rep['negligible'])} of the domain's measure (below "
+                 f"{NEGLIGIBLE_SHARE:.0%}; the certified measure of {{x in box : V_i(x) <= level_i}} over the "
+                 "measure of the subsystem's box)")
+    return line
+
+
+def _guidance_lines(g: dict) -> list[str]:
+    """What held a step back and the settings checked to help (run/guidance.py)."""
+    out = [f"## What held {g['step']} back, and what would help", ""]
+    out += [f"- held back: {h}" for h in g["held_back"]] or ["- held back: not recorded"]
+    if g["suggestions"]:
+        out += ["", "Settings checked to help (each was run; taking one changes the outcome as stated):", ""]
+        out += [f"- {s['setting']}: {s['checked']}" for s in g["suggestions"]]
+    else:
+        out += ["", "No setting checked here changes the outcome."]
+    if g.get("checked_without_effect"):
+        out += ["", "Checked without effect (not suggested): " + "; ".join(g["checked_without_effect"]) + "."]
+    out += ["", f"These checks took {g['wall_s']:.1f} s."]
+    return out
 
 
 def _final_table(rep: dict, names: list[str]) -> list[str]:

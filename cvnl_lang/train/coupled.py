@@ -161,12 +161,15 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
     final outputs (the answer cache makes that quick: the best round's own obligations)."""
     import time
 
+    from cvnl_lang import progress as reporting
     from cvnl_lang.train.runner import run_jobs
+    say = reporting.current() if progress else reporting.SilentReporter()
     options = dict(ROUND_SETTINGS, **(options or {}))
     out = Path(out)
     area, areas, result = _area(out)
     first_report = json.loads((out / "report.json").read_text())
     history = [RoundResult(0, area, result, 0 if result == "certified" else 2, Path(weights), areas=areas)]
+    say.line(round_line(history[0], history[0]))
     _keep_round(out, _mkdir(out / "rounds" / "0"))
     init_dir = _pt_weights(ir, Path(weights), out / "rounds" / "0" / "weights")
     for k in range(1, rounds + 1):
@@ -175,10 +178,13 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
         if k == 1 and options["target"] == "limit":
             boxes.update(limit_boxes(first_report))
         if not boxes:
+            say.line(f"round {k}: not run: round {k - 1} certified no sets for the neighbours to train against")
             break
         planned = plan_round(ir, out, k, init_dir, boxes, options, preset=preset)
         if not planned:
+            say.line(f"round {k}: not run: no subsystem with a neural candidate has couplings from certified neighbours")
             break
+        say.section(f"round {k} of {rounds}: coupling-aware fine-tuning, then verification")
         weights_dir = out / "rounds" / str(k) / "weights"
         t0 = time.perf_counter()
         run_jobs(planned, weights_dir, jobs=jobs, executor=executor, log=log, progress=progress,
@@ -189,17 +195,36 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
                 shutil.copyfile(init_dir / f"{sub.name}.pt", weights_dir / f"{sub.name}.pt")
         train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
+        say.enter(f"round {k}: verification")
         rc = verify(weights_dir)
         area, areas, result = _area(out)
         history.append(RoundResult(k, area, result, rc, weights_dir, train_s, time.perf_counter() - t1, areas))
         _keep_round(out, out / "rounds" / str(k))
+        say.line(round_line(history[-1], _best(history)))
         best = max(history[:-1], key=lambda r: (r.result == "certified", r.area))
         if result != "certified" or area < best.area * (1 + float(options.get("min_gain", 0.01))):
+            if k < rounds:
+                say.line(f"rounds stop after round {k}: " + ("it is not certified" if result != "certified" else
+                         f"the area grew by less than {float(options.get('min_gain', 0.01)):.0%}"))
             break
         init_dir = weights_dir
-    best = max(history, key=lambda r: (r.result == "certified", r.area))
+    best = _best(history)
     _write_summary(out, history, best)
     return history, best
+
+
+def _best(history: list[RoundResult]) -> RoundResult:
+    """The certified round with the largest area (the earliest among equals), else the largest."""
+    return max(history, key=lambda r: (r.result == "certified", r.area))
+
+
+def round_line(r: RoundResult, best: RoundResult) -> str:
+    """"round 1: certified, area 11.60 (best so far: round 1); fine-tuning 20 s, verification 6 s"."""
+    text = f"round {r.round}: {r.result}, area {r.area:.2f}"
+    if r.round:
+        text += f" (best so far: round {best.round}, area {best.area:.2f})" if best is not r else " (best so far)"
+        text += f"; fine-tuning {r.train_s:.0f} s, verification {r.verify_s:.0f} s"
+    return text
 
 
 def _mkdir(path: Path) -> Path:

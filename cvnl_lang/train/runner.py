@@ -1,7 +1,9 @@
 """`cvnlc train`: run the generated training scripts in parallel processes.
 
 Each distinct subsystem's script runs as its own process with one torch thread, reporting epochs
-as JSON lines that drive a rich progress bar per subsystem and one overall. A job whose weights
+as JSON lines that drive a rich progress bar per subsystem and one overall on a terminal; in a log,
+a line when each job starts and ends and one with the jobs done/running/waiting and an ETA (the
+heartbeat of ``cvnl_lang.progress`` repeats it while the jobs run). A job whose weights
 already carry its content hash is skipped; a killed job resumes from its last epoch checkpoint
 (the scripts keep it in WEIGHTS/.ckpt), because the scripts draw every epoch's points from a seed
 of their own. A job that warm-starts from another (amortise.py) waits for it; the cores a waiting
@@ -14,10 +16,12 @@ import os
 import subprocess
 import sys
 import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
 from cvnl_lang import interrupt
+from cvnl_lang import progress as reporting
 from cvnl_lang.compiler.backends.training.emit import TrainingJob, emit_training_scripts
 from cvnl_lang.diagnostics import Diagnostic, ModelError
 from cvnl_lang.parent_watch import die_with_parent_preexec
@@ -43,46 +47,137 @@ def _epochs_in_all(job) -> int:
 
 
 class _Progress:
-    """rich bars on a terminal; one line per finished job when stderr is not one; or silence."""
+    """Training progress: rich bars on a terminal; in a log (stderr not a terminal) a line when each
+    job starts and ends, and a line with how many jobs are done, running and waiting and an ETA
+    (at each job's end, and from the heartbeat of ``cvnl_lang.progress`` while jobs run); or silence.
+    The ETA is the epochs left at the pace of the epochs done so far (all running jobs together)."""
 
     def __init__(self, enabled: bool, jobs: list[TrainingJob]):
         self.bars = None
+        self.enabled = enabled
         self.lock = threading.Lock()
         self.lines = enabled and not sys.stderr.isatty()
+        self.reporter = reporting.current() if enabled else reporting.SilentReporter()
+        self.subsystems = {j.name: ", ".join(j.subsystems) for j in jobs}
+        self.epochs_total = {j.name: _epochs_in_all(j) for j in jobs}
+        self.epochs_done: dict[str, int] = {}
+        self.state: dict[str, str] = {}      # job -> waiting | running | done | skipped | failed
+        self.started_epochs_at: float | None = None
+        self._activity = self.act = None
         if not enabled or self.lines:
             return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+        # stderr through rich, so that other progress lines print above the bars
         self.bars = Progress(TextColumn("{task.description:<18}"), BarColumn(), MofNCompleteColumn(),
-                             TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
-                             transient=False, redirect_stdout=False, redirect_stderr=False)
+                             TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                             transient=False, redirect_stdout=False, redirect_stderr=True)
         self.total = self.bars.add_task("overall", total=len(jobs), status="")
         self.tasks = {j.name: self.bars.add_task(", ".join(j.subsystems), total=_epochs_in_all(j), status="waiting")
                       for j in jobs}
 
     def __enter__(self):
+        self._activity = self.reporter.activity("training")
+        self.act = self._activity.__enter__()
         if self.bars is not None:
+            self._live = self.reporter.live_display()
+            self._live.__enter__()
             self.bars.start()
         return self
 
     def __exit__(self, *exc):
         if self.bars is not None:
             self.bars.stop()
+            self._live.__exit__(*exc)
+        self._activity.__exit__(*exc)
+
+    # ---- counts ---------------------------------------------------------------------------------
+
+    def summary(self) -> str:
+        """"2/5 jobs done, 2 running, 1 waiting; epochs 40/100" (skipped jobs count as done)."""
+        with self.lock:
+            states = dict(self.state)
+            done_epochs, total_epochs = self._epochs()
+        finished = sum(1 for j in states if states[j] in ("done", "skipped", "failed"))
+        running = sum(1 for j in states if states[j] == "running")
+        waiting = sum(1 for j in states if states[j] == "waiting")
+        failed = sum(1 for j in states if states[j] == "failed")
+        text = f"{finished}/{len(states)} jobs done, {running} running, {waiting} waiting"
+        if failed:
+            text += f", {failed} failed"
+        if total_epochs:
+            text += f"; epochs {done_epochs}/{total_epochs}"
+        return text
+
+    def _epochs(self) -> tuple[int, int]:
+        """(epochs done, epochs in all) over the jobs that train in this run."""
+        jobs = [j for j in self.state if self.state[j] != "skipped"]
+        done = sum(self.epochs_total.get(j, 0) if self.state[j] in ("done", "failed") else self.epochs_done.get(j, 0)
+                   for j in jobs)
+        return done, sum(self.epochs_total.get(j, 0) for j in jobs)
+
+    def _names(self, job: TrainingJob) -> str:
+        return self.subsystems.get(job.name) or ", ".join(job.subsystems)
+
+    def eta(self) -> float | None:
+        with self.lock:
+            done, total = self._epochs()
+            since = self.started_epochs_at
+        if since is None:
+            return None
+        return reporting.eta_from_rate(done, total, time.perf_counter() - since)
+
+    def _refresh(self, lasting: bool) -> None:
+        text, eta = self.summary(), self.eta()
+        eta = eta if eta else None   # all done: no ETA to give
+        if self.act is not None:
+            self.act.update(text, eta)
+        if lasting and self.lines:
+            self.reporter.line("training: " + text + (f", ETA ~{reporting.duration(eta)}" if eta is not None else ""))
+
+    # ---- events ---------------------------------------------------------------------------------
+
+    def plan(self, job: TrainingJob, state: str) -> None:
+        with self.lock:
+            self.state[job.name] = state
+
+    def started(self, job: TrainingJob, workers: int) -> None:
+        if not self.enabled:
+            return
+        with self.lock:
+            self.state[job.name] = "running"
+            if self.started_epochs_at is None:
+                self.started_epochs_at = time.perf_counter()
+        if self.lines:
+            self.reporter.line(f"{self._names(job)}: training started ({self.epochs_total.get(job.name, '?')} epochs "
+                               f"over {_restarts(job)} restart(s), {workers} worker(s))")
+        self._refresh(lasting=False)
 
     def update(self, job: TrainingJob, event: dict) -> None:
+        if not self.enabled:
+            return
+        kind = event.get("event")
+        with self.lock:
+            if kind in ("epoch", "resume"):
+                self.epochs_done[job.name] = int(event.get("epoch", 0))
+                if event.get("epochs"):  # the script's own count (warm starts train fewer)
+                    self.epochs_total[job.name] = int(event["epochs"])
+            elif kind in ("done", "skipped", "failed"):
+                self.state[job.name] = kind
+        self._refresh(lasting=False)
         if self.lines:
-            kind = event.get("event")
             if kind in ("done", "skipped", "failed"):
                 what = {"done": lambda: f"trained (held-out residual {event['residual_holdout']:.2e}, "
                                         f"data MSE {event['data_mse_holdout']:.2e}, {event['seconds']:.0f} s)",
                         "skipped": lambda: "unchanged, skipped", "failed": lambda: "FAILED"}[kind]()
-                with self.lock:
-                    print(f"{', '.join(job.subsystems)}: {what}", file=sys.stderr, flush=True)
+                self.reporter.line(f"{self._names(job)}: {what}")
+                if kind != "skipped":
+                    self._refresh(lasting=True)
             return
         if self.bars is None:
             return
         with self.lock:
             task = self.tasks[job.name]
-            kind = event.get("event")
             if kind == "data":
                 self.bars.update(task, status=f"data ready ({event.get('seconds', 0):.1f}s)")
             elif kind == "resume":
@@ -119,6 +214,7 @@ def _run_job(job: TrainingJob, weights_dir: Path, progress: _Progress, log, work
     if stopped_by:  # a job still queued when the command was stopped: do not start it
         return 128 + stopped_by, "interrupted"
     cmd = _job_command(job, weights_dir, workers, cache_dir)
+    progress.started(job, workers)
     env = dict(os.environ, **THREAD_ENV)
     # The script dies with this thread (which waits for it) even on kill -9 of cvnlc; on SIGTERM or
     # Ctrl-C of cvnlc it is terminated, keeping the checkpoint of its last finished epoch for a resume.
@@ -204,6 +300,8 @@ def _run_on_cluster(todo: list[TrainingJob], weights_dir: Path, progress: _Progr
                 results[job.name] = _parent_failed(job)
             else:
                 runnable.append(job)
+        for job in runnable:
+            progress.started(job, 1)
         answers = executor.run_commands([(_job_command(job, weights_dir, 1, cache_dir), THREAD_ENV)
                                          for job in runnable])
         for job, (rc, stdout, stderr) in zip(runnable, answers):
@@ -237,25 +335,30 @@ def run_jobs(planned: list[TrainingJob], weights_dir: Path, *, jobs: int = 2, pr
     weights_dir = Path(weights_dir)
     weights_dir.mkdir(parents=True, exist_ok=True)
     events = log if log is not None else []
-    todo = []
-    with _Progress(progress, planned) as bars:
-        for job in planned:
-            if job_is_current(job, weights_dir):
-                events.append({"event": "skipped", "job": job.name})
-                bars.update(job, {"event": "skipped"})
+    current = [job_is_current(job, weights_dir) for job in planned]
+    todo = [job for job, fresh in zip(planned, current) if not fresh]
+    failures: list[Diagnostic] = []
+    with reporting.session(enabled=progress):
+        if progress:
+            reporting.current().phase(f"training: {len(todo)} of {len(planned)} job(s) to run"
+                                      + (f", {len(planned) - len(todo)} unchanged" if len(todo) < len(planned) else ""))
+        with _Progress(progress, planned) as bars:
+            for job, fresh in zip(planned, current):
+                bars.plan(job, "skipped" if fresh else "waiting")
+            for job, fresh in zip(planned, current):
+                if fresh:
+                    events.append({"event": "skipped", "job": job.name})
+                    bars.update(job, {"event": "skipped"})
+            if executor is not None and todo:
+                by_name = _run_on_cluster(todo, weights_dir, bars, events, executor, cache_dir)
             else:
-                todo.append(job)
-        failures: list[Diagnostic] = []
-        if executor is not None and todo:
-            by_name = _run_on_cluster(todo, weights_dir, bars, events, executor, cache_dir)
-        else:
-            by_name = _run_local(todo, weights_dir, bars, events, jobs, cache_dir)
-        for job in todo:
-            rc, err = by_name[job.name]
-            if rc != 0 or not job_is_current(job, weights_dir):
-                bars.update(job, {"event": "failed"})
-                tail = [l for l in err.strip().splitlines() if l.strip()][-3:]
-                failures.append(Diagnostic("E330", f"training {', '.join(job.subsystems)} failed (exit {rc})", None,
-                                           notes=tuple(tail) + (f"script: {job.script}",)))
+                by_name = _run_local(todo, weights_dir, bars, events, jobs, cache_dir)
+            for job in todo:
+                rc, err = by_name[job.name]
+                if rc != 0 or not job_is_current(job, weights_dir):
+                    bars.update(job, {"event": "failed"})
+                    tail = [l for l in err.strip().splitlines() if l.strip()][-3:]
+                    failures.append(Diagnostic("E330", f"training {', '.join(job.subsystems)} failed (exit {rc})",
+                                               None, notes=tuple(tail) + (f"script: {job.script}",)))
     if failures:
         raise ModelError(failures)

@@ -54,26 +54,82 @@ def candidate_value(entry: dict, X: np.ndarray) -> np.ndarray:
 OUTSIDE_FACTOR = 2.0
 
 
+class EmptyRegion(ValueError):
+    """A certified set with no point to start from (a level 0, or none found by sampling)."""
+
+
+def _box(sub):
+    return (np.array([float(Fraction(st.lo)) for st in sub.states]),
+            np.array([float(Fraction(st.hi)) for st in sub.states]))
+
+
+def _quadratic_matrix(entry: dict) -> np.ndarray | None:
+    if entry["candidate"] != "quadratic":
+        return None
+    return np.array([[float(Fraction(v)) for v in row] for row in entry["P"]])
+
+
+def _ellipsoid_draws(P: np.ndarray, limit: float, count: int, rng) -> np.ndarray:
+    """Uniform points of {x : x'Px <= limit}: a uniform point of the unit ball mapped by
+    sqrt(limit) L^-T, where P = L L' (so a tiny set is sampled as easily as a large one)."""
+    d = P.shape[0]
+    L = np.linalg.cholesky(P)
+    g = rng.standard_normal((count, d))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    ball = g * rng.random((count, 1)) ** (1.0 / d)
+    return np.sqrt(limit) * np.linalg.solve(L.T, ball.T).T
+
+
+def _ellipsoid_is_smaller(P: np.ndarray, limit: float, lo: np.ndarray, hi: np.ndarray) -> bool:
+    from math import gamma, pi
+    d = P.shape[0]
+    volume = pi ** (d / 2) / gamma(d / 2 + 1) * limit ** (d / 2) / np.sqrt(max(np.linalg.det(P), 1e-300))
+    return volume < float(np.prod(hi - lo))
+
+
+def _draw_block(sub, entry: dict, limit: float, n: int, rng, max_tries: int) -> np.ndarray:
+    """Up to n uniform points of {x in box : V(x) <= limit}: drawn from the box and kept where V <=
+    limit or, for a quadratic candidate whose ellipsoid is smaller than the box, drawn from the
+    ellipsoid and kept where they lie in the box."""
+    lo, hi = _box(sub)
+    P = _quadratic_matrix(entry)
+    from_ellipsoid = P is not None and _ellipsoid_is_smaller(P, limit, lo, hi)
+    got = np.zeros((0, len(lo)))
+    for _ in range(max_tries):
+        count = max(4 * n, 1000)
+        if from_ellipsoid:
+            X = _ellipsoid_draws(P, limit, count, rng)
+            X = X[np.all((X >= lo) & (X <= hi), axis=1)]
+        else:
+            X = rng.uniform(lo, hi, size=(count, len(lo)))
+            X = X[candidate_value(entry, X) <= limit]
+        got = np.concatenate([got, X])[:n]
+        if got.shape[0] >= n:
+            break
+    return got
+
+
 def sample_region(ir, region: dict, n: int, rng, inside: bool = True, max_tries: int = 200):
     """n network states; each subsystem's block drawn uniformly from its certified set (inside) or,
-    for outside samples, from {V <= OUTSIDE_FACTOR * level} with at least one block outside its set."""
+    for outside samples, from {V <= OUTSIDE_FACTOR * level} with at least one block outside its set.
+    Fewer than n when sampling finds fewer points of some subsystem's set (every block then keeps as
+    many as the scarcest); EmptyRegion when a set has a level 0 or no point was found."""
     blocks = []
     for s in ir.subsystems:
-        lo = np.array([float(Fraction(st.lo)) for st in s.states])
-        hi = np.array([float(Fraction(st.hi)) for st in s.states])
         level = float(Fraction(region[s.name]["level"]))
-        got = np.zeros((0, len(lo)))
+        if not level > 0:
+            raise EmptyRegion(f"the certified set of {s.name} has level {region[s.name]['level']}: a single point, "
+                              "no region to sample")
         # outside samples come from just beyond the certified set ({V <= OUTSIDE_FACTOR * level}),
         # where convergence says how conservative the certificate is
         limit = level if inside else OUTSIDE_FACTOR * level
-        for _ in range(max_tries):
-            X = rng.uniform(lo, hi, size=(max(4 * n, 1000), len(lo)))
-            X = X[candidate_value(region[s.name], X) <= limit]
-            got = np.concatenate([got, X])[:n]
-            if got.shape[0] >= n:
-                break
-        blocks.append(got)
-    X = np.concatenate(blocks, axis=1)
+        block = _draw_block(s, region[s.name], limit, n, rng, max_tries)
+        if inside and block.shape[0] == 0:
+            raise EmptyRegion(f"no point of {s.name}'s box was found in its certified set {{V <= {level:.4g}}} "
+                              f"after {max_tries} batches of draws")
+        blocks.append(block)
+    common = min(b.shape[0] for b in blocks)
+    X = np.concatenate([b[:common] for b in blocks], axis=1)
     if not inside:  # keep states with at least one block outside its certified set
         out_mask = np.zeros(X.shape[0], dtype=bool)
         k = 0
@@ -109,5 +165,9 @@ def simulate_certificate(cert: dict, n_inside: int = 1000, n_outside: int = 1000
     conv_in, _ = integrate(field, Xin, T=T)
     Xout = sample_region(ir, cert["region"], n_outside, rng, inside=False)
     conv_out, _ = integrate(field, Xout, T=T) if Xout.shape[0] else (np.zeros(0, bool), None)
-    return {"inside": int(Xin.shape[0]), "inside_converged": int(conv_in.sum()),
-            "outside": int(Xout.shape[0]), "outside_converged": int(conv_out.sum()), "T": T, "seed": seed}
+    out = {"inside": int(Xin.shape[0]), "inside_converged": int(conv_in.sum()),
+           "outside": int(Xout.shape[0]), "outside_converged": int(conv_out.sum()), "T": T, "seed": seed}
+    if Xin.shape[0] < n_inside:
+        out["note"] = (f"only {Xin.shape[0]} of the {n_inside} starting points asked for were found in the "
+                       "certified set (a set tiny against its box)")
+    return out

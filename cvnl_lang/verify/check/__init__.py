@@ -2,7 +2,7 @@
 
 This package is the trusted base of a cvnl certificate, kept apart from the pipeline that wrote
 it (it imports nothing from ``verify.run``, ``verify.steps``, ``verify.answers``, ``verify.verifiers``, ``verify.builtin`` or the compiler's passes).
-It trusts:
+It trusts (the full list, with the rules it re-validates, is README.md beside this file):
   * the paper's Propositions 1 and 2 (argument.py states the facts they need);
   * sympy's exact rational arithmetic and differentiation (dynamics, Jacobians, Q = -(A'P + PA),
     expression equality by expansion);
@@ -10,7 +10,9 @@ It trusts:
   * the readers of the certificate's JSON (``arb.serialize``, ``bnb_format``, model.py here).
 It does not trust any number the pipeline reports: each step's levels, Λ, p, gains, bounds and
 boxes are re-derived from answers whose obligations are rebuilt here and compared exactly, and
-every answer used is re-checked leaf by leaf.
+every answer used is re-checked leaf by leaf. A refuted certificate's claim (the origin is
+unstable) is re-derived by refutation.py from the model alone: exact A = Df(0), an eigenvalue
+proved in Re > 0 with arb.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from .answers import Answers
 from .argument import Argument
 from .errors import CheckFailure
 from .model import exact, read_model
+from .refutation import derive_refutation
 
 __all__ = ["CheckFailure", "CheckReport", "check_certificate", "check_run"]
 
@@ -59,8 +62,12 @@ def check_certificate(cert: dict, base_dir: str, jobs: int = 1, leaves: bool = T
     answers = Answers(cert.get("obligations") if isinstance(cert, dict) else None, base_dir)
     report = CheckReport(False, answers_listed=len(answers.entries))
     try:
+        if isinstance(cert, dict) and cert.get("result") == "refuted":   # refutation.py: no answers needed
+            report.conclusions = derive_refutation(cert, read_model(cert))
+            report.ok = True
+            return report
         if not isinstance(cert, dict) or cert.get("result") != "certified":
-            raise CheckFailure("result", "the certificate does not claim a certified region")
+            raise CheckFailure("result", "the certificate claims neither a certified region nor a refutation")
         arg = Argument(cert, read_model(cert), answers)
         _derive(cert, arg)
         report.conclusions = arg.conclusions
@@ -100,6 +107,10 @@ def _derive(cert: dict, arg: Argument) -> None:
         if stated is None or any(r.get(k) != stated.get(k) for k in _CANDIDATE_KEYS):
             raise CheckFailure("region", f"the candidate of {n} is not the one the obligations use")
     levels = {n: exact(r["level"], f"region level of {n}") for n, r in region.items()}
+    vacuous = sorted(n for n, c in levels.items() if c <= 0)
+    if vacuous:   # {V_i <= 0} is the origin alone: true, but no region of attraction
+        raise CheckFailure("region", f"the level of {', '.join(vacuous)} is not positive: the claimed set is "
+                           "not a region")
     steps = [s for s in cert["steps"] if isinstance(s, dict)]
     local = [s for s in steps if s.get("name") == "local" and s.get("ok")]
     if len(local) != 1:
@@ -108,7 +119,11 @@ def _derive(cert: dict, arg: Argument) -> None:
     bounds = local[0].get("bounds") or {}
 
     iso = cert.get("isolated") or {}
+    # The isolated claims are conclusions of their own: the region's argument below reads none of
+    # them, so one marked not ok claims nothing and is only counted.
+    unclaimed = []
     for k in ["quadratic"] + ([kind] if kind != "quadratic" else []):
+        unclaimed += [f"{k} {n}" for n in m.names if not ((iso.get(k) or {}).get(n) or {}).get("ok")]
         for n in m.names:
             claim = (iso.get(k) or {}).get(n)
             if claim is None:
@@ -117,6 +132,9 @@ def _derive(cert: dict, arg: Argument) -> None:
             q_outer = exact(iso["quadratic"][n]["outer"], "quadratic outer level") if k != "quadratic" else None
             arg.isolated(k, n, claim, lam_q, q_outer)
 
+    if unclaimed:
+        arg.conclusions.append(f"isolated: {len(unclaimed)} claims not made (marked not ok; the region does not "
+                               f"rest on them): {', '.join(unclaimed[:8])}{' ...' if len(unclaimed) > 8 else ''}")
     if region_step == "local":
         if levels != p:
             raise CheckFailure("region", "the region's levels are not Step 1's p")

@@ -97,9 +97,11 @@ def step_json(step) -> dict:
         d["target"] = {k: _f(v) for k, v in det["target"].items()}
     d["chosen"] = bool(det.get("chosen"))
     d["kind_best"] = bool(det.get("kind_best"))
-    for key in ("reason", "note"):
+    for key in ("reason", "note", "rejected"):   # rejected: certified levels that are no region (run/region.py)
         if key in det:
             d[key] = det[key]
+    if det.get("failed_chains"):
+        d["failed_chains"] = det["failed_chains"]
     return d
 
 
@@ -155,10 +157,24 @@ def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> 
     return {"cvnl_certificate": CERT_VERSION, "compiler_version": __version__, "network": ir.network,
             "result": outcome.result, "region": region, "isolated": isolated, "candidates": candidate_data,
             "steps": [step_json(s) for s in outcome.steps],
-            "epsilon": ir.strategy.margin, "notes": outcome.notes,
+            "epsilon": ir.strategy.margin, "notes": outcome.notes, **_judgement(outcome),
             "wall_s": round(outcome.wall_s, 3), "timings": {k: round(v, 3) for k, v in outcome.timings.items()},
             "obligations": [entry_json(e, serialize_obligation) for e in entries],
             "model": ir.to_json(with_spans=True)}
+
+
+def _judgement(outcome) -> dict:
+    """Why the result is not certified, which subsystems' sets are negligible, and what held a
+    step back with the settings checked to help (run/region.py, run/guidance.py): for people, not
+    for `cvnlc recheck`."""
+    out = {}
+    if getattr(outcome, "reason", None):
+        out["reason"] = outcome.reason
+    if getattr(outcome, "negligible", None):
+        out["negligible"] = {n: round(v, 8) for n, v in outcome.negligible.items()}
+    if getattr(outcome, "guidance", None) is not None:
+        out["guidance"] = outcome.guidance.to_json()
+    return out
 
 
 def write_certificate(out_dir: Path, cert: dict) -> Path:

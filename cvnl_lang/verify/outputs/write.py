@@ -37,7 +37,8 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     simulation = None
     if estimates and outcome.result == "certified":
         simulation = _simulate(cert, SIMULATED_TRAJECTORIES)
-    report = build_report(ctx, outcome, estimates=estimates, simulation=simulation)
+    # a refuted network has no region to compare with the truth: its estimates would only cost time
+    report = build_report(ctx, outcome, estimates=estimates and outcome.result != "refuted", simulation=simulation)
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all

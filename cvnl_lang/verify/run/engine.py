@@ -236,11 +236,14 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
 
     s_est = bisect_uniform(lambda s: est_ok(_scaled(iso_outer, Fraction(s))), 0.0, 1.0, float(SCALE_STEP))
     uniform = None
+    failed_chains = []   # what stopped each certified attempt: the report's "held back" (run/guidance.py)
     s = Fraction(s_est).limit_denominator(1 << 20) if s_est is not None else SCALE_STEP * 8
     for attempt in range(6):
         if s <= 0:
             break
         res = chain_mod.chain(ctx, kind, _scaled(iso_outer, s), target, guide=est)
+        if not res.ok:
+            failed_chains.append({"scale": float(s), "failed_at": res.failed_at, "reason": res.reason})
         if res.ok:
             # the estimate errs on the safe side: climb the grid while the certified chain still closes
             for _up in range(UNIFORM_CLIMB):
@@ -258,7 +261,7 @@ def reach_step(ctx, kind: str, iso_outer: dict[str, Fraction], target: dict[str,
         s = s - decrement if s > 2 * decrement else s / 2
     if uniform is None:
         uniform = StepRecord(step_name, False, None, None, time.perf_counter() - t0,
-                             {"reason": "no certified uniform scale"})
+                             {"reason": "no certified uniform scale", "failed_chains": failed_chains})
     if search == "uniform":
         return uniform, None
     best = per_subsystem_search(ctx, kind, est, iso_outer, target, uniform, step_name)
@@ -291,7 +294,10 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
     f0 = base_s
     while f0 > floor and not ok({n: f0 for n in names}):
         f0 -= SCALE_STEP / 2
-    factors = {n: max(f0, floor) for n in names}
+    # no subsystem starts below its target (Step 1's set for quadratics): a region must contain the
+    # local set (run/region.py), so factors below it would be searched for nothing
+    least = {n: min(Fraction(1), target[n] / iso_outer[n]) if iso_outer[n] > 0 else Fraction(0) for n in names}
+    factors = {n: max(f0, floor, least[n]) for n in names}
     steps = {n: RAISE_FIRST for n in names}
     evaluations = 0
     def raised(n):
@@ -327,7 +333,7 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
         # step back: halve the raises of the failing subsystem and of its sources (all, if unknown)
         blame = {res.failed_at} | sources[res.failed_at] if res.failed_at else set(names)
         for n in blame:
-            factors[n] = f0 + (factors[n] - f0) / 2
+            factors[n] = max(least[n], f0 + (factors[n] - f0) / 2)
     if best is None:
         best = StepRecord(step_name + "/per_subsystem", uniform.ok, uniform.levels, None, time.perf_counter() - t1,
                           {"chain": uniform.detail.get("chain"), "factors": {n: base_s for n in names},

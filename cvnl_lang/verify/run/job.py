@@ -84,13 +84,34 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     finally:
         verifier.close()  # the worker pool lives for the steps only
     run = VerifyRun(ir, der, cands, outcome)
+    t_write = time.perf_counter()
+    from cvnl_lang import progress
+    progress.current().phase("writing the certificate, report" + (", estimates" if estimates else "")
+                             + (" and plots" if plots else ""))
     rep = write_run(run, out_dir, plots=plots, estimates=estimates, say=say)
     run.total_area, run.wall_s = rep["final_total_area"], time.perf_counter() - t0
-    say(f"result: {outcome.result}; total certified area {run.total_area:.2f}; "
-        f"{run.wall_s:.1f} s; wrote {out_dir}/certificate.json, report.md, plots/, smt/")
+    writing = time.perf_counter() - t_write
+    say(f"{result_line(outcome, run.total_area)}; {run.wall_s:.1f} s in all (loading and deriving "
+        f"{max(0.0, run.wall_s - outcome.wall_s - writing):.1f} s, the verification steps {outcome.wall_s:.1f} s, "
+        f"the report, plots and files {writing:.1f} s); wrote {out_dir}/certificate.json, report.md, plots/, smt/")
     for note in outcome.notes:
         say(f"  note: {note}")
     return run
+
+
+def result_line(outcome, total: float) -> str:
+    """'result: certified; total area 12.40', with what qualifies it: the reason of an unknown
+    result, the subsystems of a negligible region (run/region.py)."""
+    from cvnl_lang.verify.run.region import NEGLIGIBLE_SHARE, negligible_text
+    head = f"result: {outcome.result}"
+    if outcome.result != "certified" and outcome.reason:
+        head += f" ({outcome.reason})"
+    elif outcome.result == "certified" and outcome.negligible:
+        head += (f", but negligible: {negligible_text(outcome.negligible)} of the domain's measure "
+                 f"(below {NEGLIGIBLE_SHARE:.0%})")
+    # the words other tools and the README quote ("result: certified; total certified area 12.40");
+    # for subsystems of other dimensions the number is the sum of their measures (report.md says so)
+    return f"{head}; total certified area {total:.2f}"
 
 
 class _progress:

@@ -5,7 +5,10 @@ import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 
-from cvnl_lang.verify.run import engine
+from cvnl_lang import progress
+from cvnl_lang.verify.run import engine, guidance
+from cvnl_lang.verify.run import region as region_rules
+from cvnl_lang.verify.stability.diagnose import TRY_INSTEAD as UNCHECKED_HINT
 from cvnl_lang.verify.answers.ledger import Ledger
 
 
@@ -21,6 +24,9 @@ class Outcome:
     notes: list[str] = field(default_factory=list)
     linearisation: dict | None = None   # after a Step-1 failure: A_net's rightmost eigenvalue (stability/)
     context: object = None              # the engine.Context the steps ran in (the report reads it)
+    reason: str | None = None           # why the result is not "certified" (the result line's text)
+    negligible: dict = field(default_factory=dict)   # subsystem -> share of its domain (run/region.py)
+    guidance: object = None             # run/guidance.Guidance: what held a step back, checked suggestions
 
 
 def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
@@ -60,20 +66,30 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     eps = Fraction(st.margin)
     ledger = Ledger(verifier, tol=tol, cache_dir=cache_dir, on_event=on_event)
     ctx = engine.Context(ir, der, candidates, ledger, eps=eps, margin=eps)
+    # a provably unstable linearisation refutes the network before any step (stability/)
+    from cvnl_lang.verify.stability import refute_if_unstable
+    early = refute_if_unstable(der, [s.name for s in ir.subsystems])
+    if early is not None:
+        return Outcome("refuted", {}, {}, [], ledger, time.perf_counter() - t_all, {"linearisation": early.wall_s},
+                       early.notes, linearisation=early.data, context=ctx, reason=early.notes[0])
     kinds = [k for k in candidate_kinds(st.steps) if k in candidates]
     timings, notes, steps = {}, [], []
     _prefetch_areas(ir, candidates, kinds)
 
     t = time.perf_counter()
+    progress.current().phase(f"Step 0: isolated certificates ({len(ir.subsystems)} subsystems; {', '.join(kinds)})")
     iso = engine.step0(ctx, kinds)
     timings["isolated"] = time.perf_counter() - t
     names = [s.name for s in ir.subsystems]
     bad = [n for n in names if not iso["quadratic"][n].ok]
+    notes += guidance.identity_fallback_reasons(ctx)
     if bad:
         notes.append("no isolated quadratic certificate for " + ", ".join(bad))
-        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx)
+        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx,
+                       reason=notes[-1])
 
     region = {n: {"candidate": "quadratic", "level": None} for n in names}
+    progress.current().phase("Step 1: local stability of the network")
     local = engine.step1(ctx, iso["quadratic"], previous.get("local"))
     steps.append(local)
     timings["local"] = local.wall_s
@@ -83,18 +99,27 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         from cvnl_lang.verify.stability import diagnose_local_failure
         diagnosis = diagnose_local_failure(der, names, local)
         timings["linearisation"] = diagnosis.wall_s
-        notes += diagnosis.notes
+        # the diagnosis' generic hint is replaced by suggestions that were checked (run/guidance.py)
+        notes += [n for n in diagnosis.notes if n != UNCHECKED_HINT]
+        advice = None
+        if diagnosis.result != "refuted":
+            progress.current().phase("checking which settings would let Step 1 certify")
+            advice = guidance.after_local_failure(ctx, local, cache_dir)
+            timings["guidance"] = advice.wall_s
+            notes += advice.lines()
         return Outcome(diagnosis.result, {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes,
-                       linearisation=diagnosis.data, context=ctx)
+                       linearisation=diagnosis.data, context=ctx, reason="network local stability could not be "
+                       "certified" if diagnosis.result != "refuted" else diagnosis.notes[0], guidance=advice)
     for n in names:
         region[n] = {"candidate": "quadratic", "level": local.levels[n], "step": "local"}
 
     q_outer = {n: iso["quadratic"][n].outer for n in names}
+    progress.current().phase(f"Step 2: reach(quadratic), level search {search}")
     uni, best = engine.reach_step(ctx, "quadratic", q_outer, local.levels, search, "reach(quadratic)",
                                   previous.get("reach(quadratic)"))
     steps += [s for s in (uni, best) if s is not None]
     timings["reach(quadratic)"] = uni.wall_s + (best.wall_s if best else 0.0)
-    q_final = _better(ctx, "quadratic", uni, best)
+    q_final = _better(ctx, "quadratic", uni, best, local.levels, notes)
     if q_final is None:
         notes.append("quadratic reach did not certify beyond the local set")
         step2_levels = None
@@ -123,11 +148,12 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
             continue
         outer = {n: iso_k[n].outer for n in names}
         t = time.perf_counter()
+        progress.current().phase(f"Step 3: reach({kind}), level search {search}")
         uni_k, best_k = engine.reach_step(ctx, kind, outer, target, search, f"reach({kind})",
                                           previous.get(f"reach({kind})"))
         timings[f"reach({kind})"] = time.perf_counter() - t
         steps += [s for s in (uni_k, best_k) if s is not None]
-        k_final = _better(ctx, kind, uni_k, best_k)
+        k_final = _better(ctx, kind, uni_k, best_k, None, notes)
         if k_final is not None:
             k_final.detail["target_entries"] = rec.entries
             k_final.detail["target"] = target
@@ -142,14 +168,57 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
                     region[n] = {"candidate": kind, "level": k_final.levels[n], "step": k_final.name}
             else:
                 k_final.detail["chosen"] = False
-    result = "certified" if all(region[n]["level"] is not None for n in names) else "unknown"
-    return Outcome(result, region, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx)
+    outcome = Outcome("certified", region, iso, steps, ledger, 0.0, timings, notes, context=ctx)
+    _judge_region(outcome, local, q_final is None, [uni, best], cache_dir)
+    outcome.wall_s = time.perf_counter() - t_all
+    return outcome
 
 
-def _better(ctx, kind, uni, best):
-    """The certified step record whose region is larger (grid area), marked as chosen; or None."""
+def _judge_region(outcome: Outcome, local, reach_failed: bool, reach_records, cache_dir) -> None:
+    """Claim the region only when it is one (run/region.py): every level positive, the local set
+    contained; else the result is unknown with the reason. A negligible region is said so, and a
+    run that certified no more than Step 1's set, or a negligible set, gets checked guidance."""
+    ctx, region = outcome.context, outcome.region
+    levels = {n: r["level"] for n, r in region.items()}
+    same = all(r["candidate"] == "quadratic" for r in region.values())
+    why = region_rules.rejection(levels, local.levels, same)
+    if why is not None:  # the choice above never makes such a region; a guard, should a search change
+        outcome.result, outcome.reason = "unknown", f"no region to claim: {why}"
+        outcome.notes.append(outcome.reason)
+        outcome.region = {}
+        return
+    outcome.negligible = region_rules.negligible_shares(ctx, region)
+    if outcome.negligible:
+        outcome.notes.append(f"negligible region: {region_rules.negligible_text(outcome.negligible)} of the domain's "
+                             f"measure (below {region_rules.NEGLIGIBLE_SHARE:.0%}; the measure of "
+                             "{x in box : V_i(x) <= level_i} over that of the subsystem's box)")
+    if reach_failed or outcome.negligible:
+        from cvnl_lang.report.measure import measure_table
+        measure = sum(measure_table(ctx, r["candidate"], {n: r["level"]})[n].value for n, r in region.items())
+        why = "a negligible region" if outcome.negligible else "reach(quadratic) certified no more than Step 1"
+        progress.current().phase("checking which settings would certify a larger region")
+        outcome.guidance = guidance.after_small_region(ctx, measure, why, reach_records, cache_dir)
+        outcome.timings["guidance"] = outcome.guidance.wall_s
+        outcome.notes += outcome.guidance.lines()
+
+
+def _better(ctx, kind, uni, best, local_levels=None, notes=None):
+    """The certified step record whose region is larger (grid area), marked as chosen; or None.
+    Only a region may be chosen (run/region.py): every level positive and, for levels of Step 1's
+    candidate (``local_levels`` given), the local set contained; a certified record that is not one
+    is marked and named in ``notes``."""
     from cvnl_lang.report.area import total_area
-    options = [s for s in (uni, best) if s is not None and s.ok and s.levels]
+    options = []
+    for s in (uni, best):
+        if s is None or not s.ok or not s.levels:
+            continue
+        why = region_rules.rejection(s.levels, local_levels, local_levels is not None)
+        if why is None:
+            options.append(s)
+        else:
+            s.detail["rejected"] = why
+            if notes is not None:
+                notes.append(f"{s.name} is not used: {why}")
     if not options:
         return None
     # one option needs no measuring (a 100-subsystem neural run measured 76 grids here for nothing)

@@ -1,4 +1,8 @@
-"""Step 1 failed: refute the network when its linearisation is provably unstable, else explain.
+"""Refute the network when its linearisation is provably unstable, else explain why Step 1 failed.
+
+``refute_if_unstable`` runs before any step: one exact Jacobian and one float eigenvalue and, only
+when that eigenvalue lies right of the axis, the ball-arithmetic proof; a network it cannot refute
+goes on to the steps unchanged. ``diagnose_local_failure`` runs after a Step 1 failure:
 
 * Re λ > 0 proved (enclose.py) for an eigenvalue λ of A_net: by Lyapunov's indirect method the
   origin is unstable, so the result is "refuted".
@@ -14,8 +18,10 @@ from fractions import Fraction
 
 import numpy as np
 
-from cvnl_lang.verify.stability.enclose import enclose_eigenvalue
+from cvnl_lang.verify.stability.enclose import MAX_STATES, enclose_eigenvalue
 from cvnl_lang.verify.stability.linearise import mode_shares, network_jacobian
+from cvnl_lang.verify.stability.record import refutation_record
+from cvnl_lang.verify.stability.smooth import not_smooth_at_origin
 from cvnl_lang.verify.stability.spectrum import rightmost_eigenpair
 
 NOT_STABLE = "the origin is not asymptotically stable; no region of attraction exists"
@@ -50,6 +56,32 @@ def diagnose_local_failure(der, names: list[str], local_record) -> Diagnosis:
     return diagnosis
 
 
+def refute_if_unstable(der, names: list[str]) -> Diagnosis | None:
+    """Before any step: a refuted Diagnosis when A_net provably has an eigenvalue with Re > 0;
+    None otherwise (the steps then run as they would have)."""
+    t0 = time.perf_counter()
+    try:
+        jac = network_jacobian(der, names)
+        if jac is None or not jac.exact or jac.size > MAX_STATES:
+            return None
+        t = time.perf_counter()
+        pair = rightmost_eigenpair(jac.matrix)
+        if pair is None or pair.value.real <= MARGINAL_TOL * _scale(jac):
+            return None
+        diagnosis = _from_eigenpair(der, names, {}, jac, pair, time.perf_counter() - t)
+    except Exception:  # noqa: BLE001 - a quick test ahead of the steps must never stop a run
+        return None
+    if diagnosis.result != "refuted":
+        return None
+    diagnosis.wall_s = time.perf_counter() - t0
+    diagnosis.data.update({"stage": "before the steps", "wall_s": round(diagnosis.wall_s, 3)})
+    return diagnosis
+
+
+def _scale(jac) -> float:
+    return max(1.0, float(abs(jac.matrix).max())) if jac.matrix.nnz else 1.0
+
+
 def _diagnose(der, names, detail: dict) -> Diagnosis:
     jac = network_jacobian(der, names)
     if jac is None:
@@ -57,7 +89,10 @@ def _diagnose(der, names, detail: dict) -> Diagnosis:
                                      *_lambda_notes(detail, names)], {"evaluated": False})
     t = time.perf_counter()
     pair = rightmost_eigenpair(jac.matrix)
-    eig_s = time.perf_counter() - t
+    return _from_eigenpair(der, names, detail, jac, pair, time.perf_counter() - t)
+
+
+def _from_eigenpair(der, names, detail: dict, jac, pair, eig_s: float) -> Diagnosis:
     data = {"evaluated": True, "states": jac.size, "exact": jac.exact, "eigen_s": round(eig_s, 3)}
     if pair is None:
         return Diagnosis("unknown", ["the rightmost eigenvalue of the linearised network was not found "
@@ -67,10 +102,14 @@ def _diagnose(der, names, detail: dict) -> Diagnosis:
     carriers = _carriers(shares)
     data.update({"rightmost": {"real": value.real, "imag": value.imag, "method": pair.method},
                  "mode": {n: round(shares[n], 6) for n in carriers}})
-    scale = max(1.0, float(abs(jac.matrix).max())) if jac.matrix.nnz else 1.0
+    scale = _scale(jac)
     if value.real > 0:
         t = time.perf_counter()
-        if jac.exact:
+        rough = _not_smooth(der, names)
+        if rough is not None:
+            enclosure, why = None, f"the vector field is not smooth near the origin ({rough}), so the " \
+                                   "linearisation decides nothing"
+        elif jac.exact:
             enclosure, why = enclose_eigenvalue(jac.entries, jac.size, value, pair.vector)
         else:
             enclosure, why = None, "the linearisation has irrational entries"
@@ -79,6 +118,7 @@ def _diagnose(der, names, detail: dict) -> Diagnosis:
             data["enclosure"] = enclosure.to_json()
         if enclosure is not None and enclosure.proves_unstable:
             data["proved_unstable"] = True
+            data["refutation"] = refutation_record(_state_names(der, names), jac.entries, enclosure, value)
             return Diagnosis("refuted", [_refutation(enclosure, shares, carriers)], data)
         data["proved_unstable"] = False
         if enclosure is not None:
@@ -96,6 +136,16 @@ def _diagnose(der, names, detail: dict) -> Diagnosis:
         head = (f"the linearised network is stable (rightmost eigenvalue ≈ {_complex_text(value)}, "
                 "floating point), so Step 1's gain bounds, not the network, failed")
     return Diagnosis("unknown", [head, *_lambda_notes(detail, names), TRY_INSTEAD], data)
+
+
+def _not_smooth(der, names: list[str]) -> str | None:
+    exprs = [e for n in names for e in der.subsystems[n].f]
+    exprs += [e for c in der.couplings.values() for e in c.G]
+    return not_smooth_at_origin(exprs, [s for n in names for s in der.subsystems[n].symbols])
+
+
+def _state_names(der, names: list[str]) -> list[str]:
+    return [s.name for n in names for s in der.subsystems[n].symbols]
 
 
 def _refutation(enclosure, shares: dict, carriers: list[str]) -> str:

@@ -9,11 +9,18 @@ Gauss–Seidel, which Proposition 2 does not justify). The chain stops once V(c)
 target set (Step 1's local set for quadratics; for neural candidates, the levels whose sets lie
 inside Step 2's certified set). Gains g_ij (ineq4) are also computed and recorded: reach via
 gains (ineq5) is implied by reach_direct, which is never looser.
+
+Each chain tells the progress reporter (``cvnl_lang.progress``, output only) its attempt number in
+the step, its iteration and an ETA from the contraction of the iterations so far.
 """
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 from fractions import Fraction
+
+from cvnl_lang import progress
 
 from cvnl_lang.compiler.passes import queries as Q
 from cvnl_lang.compiler.passes.relax import band_statement
@@ -97,18 +104,20 @@ def chain(ctx, kind: str, start: dict[str, Fraction], target: dict[str, Fraction
     (cheap when they hold with a little room), falling back to the certified sup query.
     fail_fast (with a guide): give up instead of falling back, for optional attempts whose failure
     would cost a long sup query (a failed attempt proves nothing either way)."""
-    with ctx.ledger.recording() as rec:
-        res = _chain(ctx, kind, start, target, max_iter, stall, guide, fail_fast and guide is not None)
+    with ctx.ledger.recording() as rec, _ChainProgress(max_iter, fail_fast and guide is not None) as track:
+        res = _chain(ctx, kind, start, target, max_iter, stall, guide, fail_fast and guide is not None, track)
     res.entries = rec.entries
     res.fail_fast = fail_fast and guide is not None
     return res
 
 
-def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=False) -> ChainResult:
+def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=False, track=None) -> ChainResult:
     names = [s.name for s in ctx.ir.subsystems]
     v = dict(start)
     levels, gains_seq, boxes_seq = [dict(v)], [], []
     for _ in range(max_iter):
+        if track is not None:
+            track.iteration(levels, target)
         if all(v[n] <= target[n] for n in names):
             return ChainResult(True, kind, start, levels, gains_seq, boxes=boxes_seq)
         boxes = source_boxes(ctx, kind, v)
@@ -155,6 +164,58 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=Fals
     ok = all(v[n] <= target[n] for n in names)
     return ChainResult(ok, kind, start, levels, gains_seq, None, "" if ok else "iteration cap reached",
                        boxes=boxes_seq)
+
+
+class _ChainProgress:
+    """One chain's progress line (output only): "chain 2: iteration 3 of at most 40, ~2 more" with
+    an ETA at the pace of its iterations so far."""
+
+    def __init__(self, max_iter: int, fail_fast: bool):
+        reporter = progress.current()
+        self.attempt = reporter.count("chain")
+        self.max_iter, self.fail_fast = max_iter, fail_fast
+        self._activity = reporter.activity(self._text(1, None))
+
+    def __enter__(self):
+        self.act = self._activity.__enter__()
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        return self._activity.__exit__(*exc)
+
+    def _text(self, iteration: int, left: int | None) -> str:
+        mode = " (fail fast)" if self.fail_fast else ""
+        more = f", ~{left} more" if left else ""
+        return f"chain {self.attempt}{mode}: iteration {iteration} of at most {self.max_iter}{more}"
+
+    def iteration(self, levels: list[dict], target: dict) -> None:
+        done = len(levels) - 1
+        left = iterations_left(levels, target) if done else None
+        eta = left * (time.perf_counter() - self.t0) / done if left is not None else None
+        self.act.update(self._text(done + 1, left), eta)
+
+
+def iterations_left(levels: list[dict], target: dict) -> int | None:
+    """Iterations still needed if the chain goes on contracting as it has (its largest log-ratio of
+    level to target falls by the same amount each iteration); None when it has not contracted or a
+    target is not positive. A progress estimate only."""
+    def gap(v):
+        ratios = []
+        for n, lv in v.items():
+            lv, t = float(lv), float(target[n])
+            if lv > t:
+                if t <= 0:
+                    return None
+                ratios.append(math.log(lv / t))
+        return max(ratios, default=0.0)
+    first, last = gap(levels[0]), gap(levels[-1])
+    if first is None or last is None or len(levels) < 2:
+        return None
+    if last <= 0:
+        return 0
+    per_iteration = (first - last) / (len(levels) - 1)
+    return math.ceil(last / per_iteration - 1e-9) if per_iteration > 0 else None  # 1e-9: rounding of logs
 
 
 def add_gains(ctx, res: ChainResult) -> None:
