@@ -185,23 +185,28 @@ def reach_violation(ir, der, cand_i, cands_j: dict, v_i: Fraction, v_j: dict, ep
                  subsystem_span(ir, n), {"subsystem": n, "outer": v_i})
 
 
-def reach_violation_in_boxes(ir, der, cand_i, cands_j: dict, v: dict, eps: Fraction, boxes: dict, kind: str):
+def reach_violation_in_boxes(ir, der, cand_i, cands_j: dict, v: dict, eps: Fraction, boxes: dict, kind: str,
+                             range_of=None):
     """``reach_violation`` with the sources relaxed to their certified boxes and the root box
     narrowed to the target's: the query a reach iteration decides (one subsystem's dimension
-    wherever the couplings are affine in the sources)."""
+    wherever the couplings are affine in the sources or, given ``range_of``, separate into target
+    parts times source features: relax.sup_over_features)."""
     n = cand_i.subsystem
     ob = reach_violation(ir, der, cand_i, cands_j, v[n], v, eps)
     sources = [s for (t, s) in der.couplings if t == n]
-    ob = sources_to_boxes(ob, {s: boxes[s] for s in sources}, meta={"subsystem": n, "outer": v[n], "kind": kind})
+    ob = sources_to_boxes(ob, {s: boxes[s] for s in sources}, meta={"subsystem": n, "outer": v[n], "kind": kind},
+                          range_of=range_of)
     return restrict_box(ob, boxes[n])
 
 
-def gain_in_boxes(ir, der, cand_i, cand_j, v_i: Fraction, v_j: Fraction, boxes: dict) -> Obligation | None:
+def gain_in_boxes(ir, der, cand_i, cand_j, v_i: Fraction, v_j: Fraction, boxes: dict,
+                  range_of=None) -> Obligation | None:
     """Query form of ineq4, ``sup ∇V_i·G_ij`` over {V_i <= v_i} with x_j relaxed to its box;
-    None when the coupling is not affine in x_j (the gain is then not reported).  id ``gain.<T>.<S>``."""
+    None when the relaxation keeps x_j (the gain is then not reported).  id ``gain.<T>.<S>``."""
     i, j = cand_i.subsystem, cand_j.subsystem
     ob = O.gain(ir, der, cand_i, cand_j, v_i, v_j)
-    ob = sources_to_boxes(ob, {j: boxes[j]}, meta={"target": i, "source": j, "levels": [v_i, v_j]})
+    ob = sources_to_boxes(ob, {j: boxes[j]}, meta={"target": i, "source": j, "levels": [v_i, v_j]},
+                          range_of=range_of)
     if any(x in ob.variables for x in cand_j.symbols):
         return None
     ob = restrict_box(ob, boxes[i])

@@ -21,13 +21,19 @@ Steps 2 and 3 (Proposition 2, one reach chain per step, levels v^0, v^1, ..., v^
   learned ones levels t_i with {V_i <= t_i} inside Step 2's start set (answers
   level.<kind>_in_step2.*).  Then R = {V <= v^0} reaches the target set in finite time.
 Relaxation of a coupling term h(x_i, x_j) affine in x_j over a box with centre m and radius r:
-  sup_{x_j} h = h(x_i, 0) + sum_k (dh/dx_jk m_k + |dh/dx_jk| r_k); otherwise x_j stays a variable.
+  sup_{x_j} h = h(x_i, 0) + sum_k (dh/dx_jk m_k + |dh/dx_jk| r_k). A term that is not affine but
+  equals a_0(x_i) + sum_k a_k(x_i) phi_k(x_j) (after expanding products and trigonometric sums;
+  separated here, by this module's own code) is bounded by a_0 + sum_k (a_k (l_k + h_k)/2 +
+  |a_k| (h_k - l_k)/2), [l_k, h_k] an arb enclosure of phi_k over the box (arb/ranges.py, trusted
+  as the leaves' arb is). Otherwise x_j stays a variable.
 """
 from __future__ import annotations
 
 from fractions import Fraction
 
 import sympy as sp
+
+from cvnl_lang.verify.arb.ranges import feature_range
 
 from .answers import Answers
 from .errors import CheckFailure
@@ -428,16 +434,38 @@ class Argument:
 
 
 def relax(expr: sp.Expr, box: dict):
-    """sup over the box's variables of ``expr`` where it is affine in them (see the module doc);
-    (expr, the variables kept) otherwise."""
+    """sup over the box's variables of ``expr`` where it is affine in them or separates into
+    target parts times source features (see the module doc); (expr, the variables kept) otherwise."""
     src = [s for s in box if expr.has(s)]
     if not src:
         return expr, []
     if any(sp.diff(expr, a, b) != 0 for a in src for b in src):
-        return expr, src
+        bounded = _over_features(expr, box)
+        return (bounded, []) if bounded is not None else (expr, src)
     out = expr.subs({s: 0 for s in src})
     for s in src:
         lo, hi = box[s]
         slope = sp.diff(expr, s)
         out = out + slope * sp.Rational(lo + hi, 2) + sp.Abs(slope) * sp.Rational(hi - lo, 2)
     return out, []
+
+
+def _over_features(expr: sp.Expr, box: dict) -> sp.Expr | None:
+    """a_0 + sum_k (a_k mid_k + |a_k| rad_k) over the ranges of the features phi_k of ``expr``,
+    or None when some term mixes target and source states in one factor or a range is unbounded."""
+    src = set(box)
+    parts: dict = {}
+    for term in sp.Add.make_args(sp.expand(sp.expand_trig(expr))):
+        mine = [f for f in sp.Mul.make_args(term) if f.free_symbols & src]
+        if any(f.free_symbols - src for f in mine):
+            return None
+        phi = sp.Mul(*mine)
+        parts[phi] = parts.get(phi, sp.Integer(0)) + sp.Mul(*[f for f in sp.Mul.make_args(term) if f not in mine])
+    out = parts.pop(sp.Integer(1), sp.Integer(0))
+    for phi, a in parts.items():
+        bounds = feature_range(phi, {s: box[s] for s in phi.free_symbols})
+        if bounds is None:
+            return None
+        lo, hi = bounds
+        out = out + a * sp.Rational(lo + hi, 2) + sp.Abs(a) * sp.Rational(hi - lo, 2)
+    return out

@@ -1,7 +1,9 @@
 """Steps 2-3 of the paper: the reach chains (Step 1 is in local.py and local_weighted.py).
 
 Reach chain (Proposition 2, applied repeatedly, Jacobi style). Given outer levels v^m:
-  for every subsystem i, with every source x_j relaxed to a box B_j ⊇ V_j(v_j^m) (certified),
+  for every subsystem i, with every source x_j relaxed to a box B_j ⊇ V_j(v_j^m) (certified) and
+  every feature phi(x_j) of a coupling that separates (sin t_j, cos t_j, x_j^2: relax.sup_over_features)
+  to its range over B_j (arb/ranges.py),
   c_i^{m+1} = sup{ V_i(x_i) : V_i <= v_i^m, ∇V_i·(f_i + Σ_j G_ij) >= ε for some x_j in B_j }
   (reach_direct), certified from above; then V(v^m) reaches V(c^{m+1}) ⊂ V(v^m) in finite time.
 All gains of iteration m use the sets of iterate m only (the paper's code updated levels in place,
@@ -25,6 +27,7 @@ from cvnl_lang import progress
 from cvnl_lang.compiler.passes import queries as Q
 from cvnl_lang.compiler.passes.relax import band_statement
 from cvnl_lang.verify.contract import Answer
+from cvnl_lang.verify.arb.ranges import feature_range
 from cvnl_lang.verify.steps.isolated import above
 
 
@@ -123,8 +126,8 @@ def _chain(ctx, kind, start, target, max_iter, stall, guide=None, fail_fast=Fals
         boxes = source_boxes(ctx, kind, v)
         boxes_seq.append(boxes)
         cands = ctx.candidates[kind]
-        queries = [Q.reach_violation_in_boxes(ctx.ir, ctx.der, cands[n], cands, v, ctx.eps, boxes, kind)
-                   for n in names]
+        queries = [Q.reach_violation_in_boxes(ctx.ir, ctx.der, cands[n], cands, v, ctx.eps, boxes, kind,
+                                              feature_range) for n in names]
         c = {}
         guess = guide.step(v, target) if guide is not None else None
         if guess is None and fail_fast:
@@ -229,6 +232,8 @@ def add_gains(ctx, res: ChainResult) -> None:
             cands = ctx.candidates[res.kind]
             for n in names:
                 for (t, s) in ctx.der.couplings:
+                    # gains are reported for couplings affine in the source only: a feature-bounded
+                    # coupling's gains would cost a query per iteration that no argument reads
                     q = Q.gain_in_boxes(ctx.ir, ctx.der, cands[n], cands[s], v[n], v[s], boxes) if t == n else None
                     if q is not None:
                         planned.append((it, (n, s), q))
