@@ -1,15 +1,20 @@
 """Benchmark of the independent arb re-check (``cvnlc recheck``) on leaf certificates.
 
-    python benchmarks/recheck_bench.py [OUT] [--jobs N] [--limit N] [--old N]
+    python benchmarks/recheck_bench.py [OUT] [--jobs N] [--limit N] [--across] [--old N]
 
 OUT: a verification output directory (certificate.json, with the leaves in cache/); every answer
-is re-checked in order, as ``cvnlc recheck`` does. --limit N stops after N leaves: the answer
+is re-checked in order, one after the other (as ``cvnlc recheck`` did before --across). --limit N stops after N leaves: the answer
 that crosses the limit has only its first leaves tested (their leaf tests alone, no cover replay).
 Without OUT the benchmark builds its own case (nothing trained): a seeded random 2-30-30-1 tanh
 net V on the Van der Pol box [-2.5, 2.5] x [-5.5, 5.5] (mu = 5/4), and the built-in verifier's
 ``sup`` certificates of queries of the kinds a run asks: sup -V over {V >= c1, grad V . f >= -eps},
 sup -V over {x'Px >= q}, sup grad V . f over {c1 <= V <= c2}, sup -V on a box face, sup x_1 over
 {V <= c2} (levels from V's sampled quantiles).
+
+--across also re-checks all of them at once, as ``cvnlc recheck`` of a run does now
+(``recheck_certificates``: one pool of --jobs workers over the leaves of every certificate), and
+prints its wall time beside the one-certificate-after-the-other figure above (each certificate
+with its own pool, the re-check before) and their ratio; same leaves, same verdicts.
 
 --old N also runs the scalar evaluator (the per-leaf arb path the re-check used for every leaf
 before the batched one; now only its fallback) on N leaves drawn from each certificate, and the
@@ -151,6 +156,13 @@ def recheck_all(pairs, jobs: int, limit: int | None):
     return rows, total, time.perf_counter() - t0, failures
 
 
+def across_answers(pairs, jobs: int) -> list[bool]:
+    """Every certificate's verdict, re-checked in one pool over all their leaves (``cvnlc recheck``)."""
+    checkable = [(ob, cert) for _, ob, cert in pairs if ob is not None]
+    verdicts = [ok for ok, _ in arb_recheck.recheck_certificates(checkable, jobs=jobs)]
+    return verdicts + [False] * (len(pairs) - len(checkable))
+
+
 def before_after(pairs, count: int, seed: int = 0):
     """ms per leaf of the scalar evaluator (before) and of the production path (after) on the same
     leaves -- ``count`` drawn from each bnb certificate -- one process each; also for the neural ones."""
@@ -200,11 +212,15 @@ def main(argv=None) -> int:
     ap.add_argument("out", nargs="?", help="a verification output directory (certificate.json and cache/)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes per certificate (default 1)")
     ap.add_argument("--limit", type=int, default=None, help="re-check only the first N leaves")
+    ap.add_argument("--across", action="store_true",
+                    help="also re-check every certificate at once, in one pool of --jobs workers")
     ap.add_argument("--old", type=int, default=0, metavar="N",
                     help="also time the scalar evaluator and the production path on N leaves of each certificate")
     ap.add_argument("--seed", type=int, default=0, help="the built-in case's network seed")
     ap.add_argument("--tol", type=float, default=1e-3, help="the built-in case's sup tolerance")
     args = ap.parse_args(argv)
+    if args.across and args.limit is not None:
+        ap.error("--across re-checks every leaf: it does not take --limit")
     if args.out:
         print(f"re-checking {args.out}")
         pairs = list(run_items(args.out))
@@ -225,6 +241,16 @@ def main(argv=None) -> int:
     result = {"case": case, "leaves": leaves, "leaves_per_s": round(leaves / max(wall, 1e-9), 1),
               "wall_s": round(wall, 3), "cpu_s_main": round(cpu, 3), "jobs": args.jobs,
               "ms_per_leaf_core": round(1e3 * wall * args.jobs / max(leaves, 1), 4), "rejected": failures}
+    if args.across:
+        t0 = time.perf_counter()
+        verdicts = across_answers(pairs, args.jobs)
+        across = time.perf_counter() - t0
+        rejected = sum(not ok for ok in verdicts)
+        print(f"all at once, one pool of {args.jobs} worker(s): {across:.2f} s wall; one after the other: "
+              f"{wall:.2f} s; ratio {wall / max(across, 1e-9):.2f}x; {rejected} rejected (before: {failures})")
+        result.update({"across_wall_s": round(across, 3), "across_ratio": round(wall / max(across, 1e-9), 3),
+                       "across_rejected": rejected})
+        failures = max(failures, rejected)
     if args.old:
         timing = before_after(pairs, args.old)
         print(f"same {timing['all']['new'][2]} sampled leaves, CPU time: ms per leaf (per neural leaf), "

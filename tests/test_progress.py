@@ -207,17 +207,17 @@ def test_cvnlc_run_with_rounds_has_a_header_per_round_and_the_result_line_once_a
     rounds = [r["round"] for r in summary["rounds"]]
     assert rounds[0] == 0 and len(rounds) >= 2, summary
     err = captured.err
-    # a header for every round, in order, then the final verification's
+    # a header for every round, in order, then the final outputs' (written from the best round's run)
     sections = re.findall(r"══ (round \d+ of 2|final)", err)
     assert sections == [f"round {k} of 2" for k in rounds] + ["final"], err
     for k in rounds:   # each round's result as a round's line, in its round's section
         line = re.search(rf"round {k}: (certified|unknown|refuted), area \d+\.\d\d", err)
         assert line and err.index(f"══ round {k} of 2") < line.start(), err
-    assert err.count("── Step 0") == len(rounds) + 1
+    assert err.count("── Step 0") == len(rounds)   # the final outputs verify nothing again
     # the line that reads like the end of the job is printed once, at its end
     result_lines = [ln for ln in captured.out.splitlines() if ln.startswith("result: ")]
     assert len(result_lines) == 1 and captured.out.rstrip().splitlines()[-1].startswith("result: "), captured.out
     final_round = summary["final"]
     cert = json.loads((out / "certificate.json").read_text())
     assert result_lines[0].startswith(f"result: {cert['result']}")
-    assert f"final: verifying round {final_round}'s nets" in err
+    assert f"final: round {final_round}'s certificate, report and plots, from its own verification" in err

@@ -30,7 +30,8 @@ def _fail(msg: str):
 
 
 def run(args) -> int:
-    from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation, recheck_certificate
+    from cvnl_lang.verify.arb import SerialisationError, deserialize_obligation
+    from cvnl_lang.verify.arb.recheck import recheck_certificates
     from cvnl_lang.verify.arb.bundle import bundle_items
     import os
     if os.path.isdir(args.cert):
@@ -41,32 +42,38 @@ def run(args) -> int:
         items = bundle_items(data, os.path.dirname(os.path.abspath(args.cert)))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
         _fail(f"cannot read certificate file {args.cert}: {e}")
-    # the leaves of one certificate are split over the cores: each leaf is checked on its own, and
+    # the leaves of all certificates are split over the cores: each leaf is checked on its own, and
     # the thousands of leaves of a neural query are most of a re-check's time
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     if isinstance(data, dict) and "cvnl_certificate" in data:
         return _check_claim(args, data, max(1, jobs))
     reports, all_ok = [], True
+    checkable = []   # (item index, obligation, leaf certificate), re-checked together below
     for k, item in enumerate(items):
         if item.get("obligation") is None or item.get("certificate") is None:
+            continue
+        try:
+            checkable.append((k, deserialize_obligation(item["obligation"]), item["certificate"]))
+        except (SerialisationError, KeyError, TypeError) as e:
+            _fail(f"item {k} of {args.cert}: {e}")
+    # one pool over the leaves of every item (recheck_certificates), each item's verdict in order
+    rechecked = recheck_certificates([(ob, cert) for _, ob, cert in checkable], jobs=max(1, jobs))
+    obligations = {k: ob for k, ob, _ in checkable}
+    for k, item in enumerate(items):
+        if k not in obligations:
             all_ok = False
             reports.append({"id": item.get("id"), "ok": False, "leaves": 0,
                             "failures": ["no serialised obligation or leaf certificate to re-check"]})
             if not args.json:
                 print(f"{item.get('id')}: REJECTED (nothing to re-check)")
             continue
-        try:
-            ob = deserialize_obligation(item["obligation"])
-            cert = item["certificate"]
-        except (SerialisationError, KeyError, TypeError) as e:
-            _fail(f"item {k} of {args.cert}: {e}")
-        ok, details = recheck_certificate(ob, cert, jobs=max(1, jobs))
+        ok, details = next(rechecked)
         all_ok &= ok
         details["ok"] = ok
         reports.append(details)
         if not args.json:
             status = "ok" if ok else "REJECTED"
-            print(f"{ob.id}: {status} ({details['leaves']} leaves)")
+            print(f"{obligations[k].id}: {status} ({details['leaves']} leaves)", flush=True)
             for msg in details["failures"]:
                 print(f"  - {msg}")
     if args.json:

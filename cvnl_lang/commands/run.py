@@ -69,6 +69,7 @@ def _run(args) -> int:
                   executor=executor, amortised=not args.no_amortise)
 
     def verify(weights_dir, final=True, estimates=None):
+        """The ``VerifyRun`` of the model with the nets in ``weights_dir``, its outputs written to OUT."""
         estimates = final if estimates is None else estimates
         # a round's verification is not the end of the job: its result line is the round's line
         console = None if final else _RoundConsole()
@@ -76,12 +77,14 @@ def _run(args) -> int:
         return verify_model(Path(args.model), out, weights=weights_dir, search=args.search, timeout=args.timeout,
                             plots=final and not args.no_plots, estimates=estimates and not args.no_estimates, ir=ir,
                             jobs=args.jobs, fallback_jobs=machine_jobs(), executor=executor,
-                            console=console).exit_code
+                            console=console)
 
-    # before coupling-aware rounds: no plots, but the estimates (the first round may aim at their limit)
-    rc = verify(weights, final=not rounds, estimates=True)
+    # before coupling-aware rounds: no plots, and the estimates only where the first round aims at
+    # their compositional limit (the final outputs compute them once, for the final certificate)
+    first = verify(weights, final=not rounds, estimates=not rounds or args.round_target == "limit")
+    rc = first.exit_code
     if rounds:
-        rc = _coupling_rounds(args, ir, out, weights or out / "weights", verify, executor, rounds)
+        rc = _coupling_rounds(args, ir, out, weights or out / "weights", verify, executor, rounds, first)
     if rc == 0 and args.recheck:
         rc = recheck_run(out, args.jobs or machine_jobs())
     return rc
@@ -90,7 +93,7 @@ def _run(args) -> int:
 class _RoundConsole:
     """``verify_model``'s console for the verification of a round: its lines go out as they do
     without a console, except the closing "result: ..." line, which would read like the end of the
-    job (``run_rounds`` says "round k: ..." instead; the final verification prints it once)."""
+    job (``run_rounds`` says "round k: ..." instead; the final outputs print it once)."""
 
     RESULT_PREFIX = "result: "
 
@@ -119,7 +122,7 @@ def _rounds(args, ir) -> int:
     return declared
 
 
-def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor, rounds: int) -> int:
+def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor, rounds: int, first) -> int:
     import sys
     from cvnl_lang.commands.verify import machine_jobs
     from cvnl_lang.train.coupled import run_rounds
@@ -127,11 +130,36 @@ def _coupling_rounds(args, ir, out: Path, weights: Path, verify, executor, round
     history, best = run_rounds(ir, out, rounds=rounds, weights=weights,
                                jobs=args.jobs or machine_jobs(), executor=executor,
                                verify=lambda wdir: verify(wdir, final=False),
-                               options={"target": args.round_target})
+                               options={"target": args.round_target}, first_run=first)
     areas = ", ".join(f"round {r.round} {r.result} {r.area:.2f}" for r in history)
     print(f"rounds: {areas}; final certificate: round {best.round} (nets in {best.weights})", file=sys.stderr)
-    progress.current().section(f"final: verifying round {best.round}'s nets for the certificate, report and plots")
-    return verify(best.weights, final=True)
+    if best.run is None:   # no verification kept for it (never so from run_rounds): verify its nets again
+        progress.current().section(f"final: verifying round {best.round}'s nets for the certificate, report and plots")
+        return verify(best.weights, final=True).exit_code
+    progress.current().section(f"final: round {best.round}'s certificate, report and plots, from its own verification")
+    return _write_final(args, out, best.run, run_files=best is not history[-1])
+
+
+def _write_final(args, out: Path, run, run_files: bool = True) -> int:
+    """OUT's outputs from the best round's own verification ``run``: what its verification wrote
+    (certificate.json with its answers in OUT/cache, and with ``run_files`` the run files and smt/,
+    which later rounds overwrote), now with the report's estimates and the plots; then the result
+    line, once. Nothing is verified again."""
+    import time
+
+    from cvnl_lang import progress
+    from cvnl_lang.verify.outputs.write import write_run
+    from cvnl_lang.verify.run.job import result_line
+    t0 = time.perf_counter()
+    estimates, plots = not args.no_estimates, not args.no_plots
+    progress.current().phase("writing the certificate, report" + (", estimates" if estimates else "")
+                             + (" and plots" if plots else ""))
+    report = write_run(run, out, plots=plots, estimates=estimates, run_files=run_files)
+    print(f"{result_line(run.outcome, report['final_total_area'])}; the final outputs {time.perf_counter() - t0:.1f} s; "
+          f"wrote {out}/certificate.json, report.md, plots/, smt/")
+    for note in run.outcome.notes:
+        print(f"  note: {note}")
+    return run.exit_code
 
 
 def resume_hint(args) -> str:

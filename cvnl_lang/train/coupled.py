@@ -12,8 +12,9 @@ coupling-aware script per subsystem (the standalone template with its couplings 
 neighbours' boxes go in as a file the script reads (``--couplings``). Each round is a run of its own
 (OUT/rounds/<k>/: weights, coupling files, scripts, and a copy of that round's certificate and report),
 and each round's certificate stands on its own. The rounds stop when the certified area no longer grows
-by ``min_gain``; the final certificate in OUT is that of the best round, verified with that round's nets
-alone (so it rests only on that round's decided obligations).
+by ``min_gain``; the final certificate in OUT is that of the best round: its own verification (kept in
+memory as the round's ``run``), written once more with the plots and estimates the rounds skip, so it
+rests only on that round's decided obligations and is not verified a second time.
 """
 from __future__ import annotations
 
@@ -43,6 +44,9 @@ class RoundResult:
     train_s: float = 0.0
     verify_s: float = 0.0
     areas: dict[str, float] = field(default_factory=dict)
+    # the round's verification (``verify.run.job.VerifyRun``), kept while the round is the best so far:
+    # the final outputs are written from it
+    run: Any = field(default=None, repr=False, compare=False)
 
 
 def neighbour_boxes(certificate: dict, growth: Fraction = Fraction(1)) -> dict[str, dict[str, list[float]]]:
@@ -154,11 +158,13 @@ def declared_rounds(ir) -> int:
 
 def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
                options: dict | None = None, preset: str | None = None, executor=None, log=None,
-               progress: bool = True) -> tuple[list[RoundResult], RoundResult]:
-    """Rounds 1..``rounds`` after the run already verified in ``out`` with ``weights`` (round 0).
-    ``verify(weights_dir) -> exit code`` verifies the model in ``out`` with the given nets. Returns
-    (every round's result, the best): the caller verifies the best round's nets once more for the
-    final outputs (the answer cache makes that quick: the best round's own obligations)."""
+               progress: bool = True, first_run=None) -> tuple[list[RoundResult], RoundResult]:
+    """Rounds 1..``rounds`` after the run already verified in ``out`` with ``weights`` (round 0,
+    whose ``VerifyRun`` is ``first_run`` where the caller has it). ``verify(weights_dir)`` verifies
+    the model in ``out`` with the given nets and returns its ``VerifyRun`` (or only its exit code).
+    Returns (every round's result, the best); the best round's ``run`` is its verification, from
+    which the caller writes the final outputs (``verify.outputs.write.write_run``) without
+    verifying again. Only the best round so far keeps its ``run``."""
     import time
 
     from cvnl_lang import progress as reporting
@@ -168,7 +174,8 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
     out = Path(out)
     area, areas, result = _area(out)
     first_report = json.loads((out / "report.json").read_text())
-    history = [RoundResult(0, area, result, 0 if result == "certified" else 2, Path(weights), areas=areas)]
+    history = [RoundResult(0, area, result, 0 if result == "certified" else 2, Path(weights), areas=areas,
+                           run=first_run)]
     say.line(round_line(history[0], history[0]))
     _keep_round(out, _mkdir(out / "rounds" / "0"))
     init_dir = _pt_weights(ir, Path(weights), out / "rounds" / "0" / "weights")
@@ -196,11 +203,13 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
         train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         say.enter(f"round {k}: verification")
-        rc = verify(weights_dir)
+        verified = verify(weights_dir)
+        rc, run = (verified, None) if isinstance(verified, int) else (verified.exit_code, verified)
         area, areas, result = _area(out)
-        history.append(RoundResult(k, area, result, rc, weights_dir, train_s, time.perf_counter() - t1, areas))
+        history.append(RoundResult(k, area, result, rc, weights_dir, train_s, time.perf_counter() - t1, areas, run))
         _keep_round(out, out / "rounds" / str(k))
         say.line(round_line(history[-1], _best(history)))
+        _keep_best_run(history)
         best = max(history[:-1], key=lambda r: (r.result == "certified", r.area))
         if result != "certified" or area < best.area * (1 + float(options.get("min_gain", 0.01))):
             if k < rounds:
@@ -211,6 +220,15 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
     best = _best(history)
     _write_summary(out, history, best)
     return history, best
+
+
+def _keep_best_run(history: list[RoundResult]) -> None:
+    """Drop the verifications of the rounds that are not the best so far (their nets, contexts and
+    answers are no longer needed: the final outputs are the best round's)."""
+    best = _best(history)
+    for r in history:
+        if r is not best:
+            r.run = None
 
 
 def _best(history: list[RoundResult]) -> RoundResult:

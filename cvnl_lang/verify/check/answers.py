@@ -70,15 +70,25 @@ class Answers:
         raise CheckFailure(step, f"{entry.get('id')} is {ans}, not a certified bound")
 
     def recheck_used(self, jobs: int = 1, on_item=None) -> list[str]:
-        """Failures of the answers the argument used (their leaves and reported results)."""
-        from cvnl_lang.verify.arb import recheck_certificate
-        failures = []
+        """Failures of the answers the argument used (their leaves and reported results), in the
+        order of the certificate's list; ``on_item(id, problem)`` is told of each in that order.
+        With ``jobs`` > 1 the leaves of all of them are checked in one pool of worker processes
+        (``arb.recheck.recheck_certificates``), each answer's failures as one process finds them."""
+        from cvnl_lang.verify.arb.recheck import recheck_certificates
+        used = []   # (entry index, entry, the problem found before any leaf is checked)
+        pairs = []
         for k in sorted(self.used):
             e, ob = self.entries[k], self.obligation(k)
             cert = _leaves(e, self.base_dir)
             problem = self._result_matches(e, ob, cert)
+            used.append((k, e, problem))
             if problem is None:
-                ok, details = recheck_certificate(ob, cert, jobs=jobs)
+                pairs.append((ob, cert))
+        rechecked = recheck_certificates(pairs, jobs=jobs)
+        failures = []
+        for k, e, problem in used:
+            if problem is None:
+                ok, details = next(rechecked)
                 if not ok:
                     problem = "; ".join(details.get("failures", [])[:3]) or "re-check failed"
             if on_item is not None:

@@ -19,8 +19,11 @@ from cvnl_lang.fsutil import atomic_write_bytes, atomic_write_text
 SIMULATED_TRAJECTORIES = 200
 
 
-def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True, say=print) -> dict:
-    """Write the outputs of ``run`` (a ``verify.run.job.VerifyRun``); returns the report."""
+def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True, say=print,
+              run_files: bool = True) -> dict:
+    """Write the outputs of ``run`` (a ``verify.run.job.VerifyRun``); returns the report.
+    ``run_files=False``: ir.json, bounds.json, weights/ and smt/ in ``out_dir`` are already this
+    run's (the last thing written there was this run's outputs) and are not written again."""
     from cvnl_lang.report.area import area_table
     from cvnl_lang.report.tables import build_report, write_report
     from cvnl_lang.verify.outputs.certificate import build_certificate, certificate_entries, write_certificate
@@ -43,8 +46,9 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     if plots:
         from cvnl_lang.report.plots import plot_all
         plot_all(ctx, outcome, out_dir, truth_masks=report["_truth_masks"])
-    _write_run_files(ir, cands, outcome, out_dir)
-    _write_smt(certificate_entries(outcome), out_dir, say)
+    if run_files:
+        _write_run_files(ir, cands, outcome, out_dir)
+        _write_smt(certificate_entries(outcome), out_dir, say)
     return report
 
 
