@@ -8,7 +8,6 @@ from fractions import Fraction
 from cvnl_lang import progress
 from cvnl_lang.verify.run import engine, guidance
 from cvnl_lang.verify.run import region as region_rules
-from cvnl_lang.verify.stability.diagnose import TRY_INSTEAD as UNCHECKED_HINT
 from cvnl_lang.verify.answers.ledger import Ledger
 
 
@@ -99,8 +98,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         from cvnl_lang.verify.stability import diagnose_local_failure
         diagnosis = diagnose_local_failure(der, names, local)
         timings["linearisation"] = diagnosis.wall_s
-        # the diagnosis' generic hint is replaced by suggestions that were checked (run/guidance.py)
-        notes += [n for n in diagnosis.notes if n != UNCHECKED_HINT]
+        notes += diagnosis.notes
         advice = None
         if diagnosis.result != "refuted":
             progress.current().phase("checking which settings would let Step 1 certify")

@@ -25,7 +25,6 @@ from cvnl_lang.verify.stability.smooth import not_smooth_at_origin
 from cvnl_lang.verify.stability.spectrum import rightmost_eigenpair
 
 NOT_STABLE = "the origin is not asymptotically stable; no region of attraction exists"
-TRY_INSTEAD = "try another Q, or `local_gains = paper|weighted|both` in the verify block"
 # a subsystem carries the mode when it holds more than this share of the eigenvector's squared norm
 MODE_SHARE = 0.10
 MODE_TOP = 3            # else the largest few shares are named
@@ -135,7 +134,8 @@ def _from_eigenpair(der, names, detail: dict, jac, pair, eig_s: float) -> Diagno
     else:
         head = (f"the linearised network is stable (rightmost eigenvalue ≈ {_complex_text(value)}, "
                 "floating point), so Step 1's gain bounds, not the network, failed")
-    return Diagnosis("unknown", [head, *_lambda_notes(detail, names), TRY_INSTEAD], data)
+    # what to change is said by run/guidance.py, which checks each suggestion before it is shown
+    return Diagnosis("unknown", [head, *_lambda_notes(detail, names)], data)
 
 
 def _not_smooth(der, names: list[str]) -> str | None:
