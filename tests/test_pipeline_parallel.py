@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from cvnl_lang.cli import main
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -18,6 +20,7 @@ def _core(out):
     return cert["result"], cert["region"], steps, answers
 
 
+@pytest.mark.slow   # 5 s (a worker pool's start); the threads and recording tests below stay fast
 def test_two_jobs_give_the_one_job_certificate(tmp_path, monkeypatch):
     one, two = tmp_path / "one", tmp_path / "two"
     assert main(["verify", str(EXAMPLES / "toy/toy2.net"), "-o", str(one), "--no-plots", "--jobs", "1"]) == 0
