@@ -120,6 +120,9 @@ def rested_entries(outcome) -> list:
             used += det.get("entries", [])
         if det.get("chosen") and det.get("chain") is not None:
             used += det.get("target_entries", []) + det["chain"].entries
+    network = getattr(outcome, "network", None)
+    if network is not None and network.ok:   # the network form rests on its own answers alone
+        used = list(network.entries)
     seen, out = set(), []
     for e in used:
         if id(e) not in seen:
@@ -154,8 +157,13 @@ def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> 
     # so that `cvnlc recheck` can compare each obligation's V with it
     used_kinds = ["quadratic"] + sorted({r["candidate"] for r in outcome.region.values()} - {"quadratic"})
     candidate_data = {k: {n: candidate_json(c) for n, c in candidates[k].items()} for k in used_kinds if k in candidates}
+    network = getattr(outcome, "network", None)
+    form = {}
+    if network is not None and network.ok:
+        from cvnl_lang.verify.outputs.network_json import network_json
+        form = {"form": "network", "network_certificate": network_json(network)}
     return {"cvnl_certificate": CERT_VERSION, "compiler_version": __version__, "network": ir.network,
-            "result": outcome.result, "region": region, "isolated": isolated, "candidates": candidate_data,
+            "result": outcome.result, **form, "region": region, "isolated": isolated, "candidates": candidate_data,
             "steps": [step_json(s) for s in outcome.steps],
             "epsilon": ir.strategy.margin, "notes": outcome.notes, **_judgement(outcome),
             "wall_s": round(outcome.wall_s, 3), "timings": {k: round(v, 3) for k, v in outcome.timings.items()},

@@ -187,6 +187,29 @@ def _estimated_local(ctx, iso_q, form: str) -> Fraction | None:
     return None if s_est is None else Fraction(s_est).limit_denominator(1 << 20)
 
 
+# the smallest scale a failing Step 1 tries (SCALE_STEP halved seven times); grid estimates of the
+# gain bounds are below the certified ones (a grid's maximum is at most the sup), so where the
+# estimate fails at this scale no certified attempt can succeed
+ORIGIN_SCALE = SCALE_STEP / 128
+
+
+def _hopeless_at_origin(ctx, iso_q, form: str) -> dict | None:
+    """When even the smallest scale's estimate has no p with Λp < 0: the failed record's detail
+    (the estimated Λ, for the diagnostic), else None. Saves the certified attempts that must fail
+    (a strongly coupled network spent a minute in them)."""
+    network_local = _local_fn(form)
+    base = {n: lv.inner for n, lv in iso_q.items()}
+    est_ctx = replace(ctx, ledger=Ledger(NumericVerifier(40_000), twins=False))
+    r = network_local(est_ctx, _scaled(base, ORIGIN_SCALE))
+    if r.ok:
+        return None
+    detail = {"reason": "even near the origin the couplings' gain bounds outweigh the decay (grid estimates at "
+                        f"{ORIGIN_SCALE} of the local levels): no scale can give Λp < 0", "lambda_estimated": True}
+    if r.lam is not None:
+        detail.update({"last_lambda": r.lam, "last_c": r.c, "last_names": list(r.c)})
+    return detail
+
+
 def _step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None, form: str) -> StepRecord:
     """Largest uniform scale s (grid 1/128) of the local levels with Λp < 0 for some 0 < p <= s·c.
     The bisection runs on grid estimates; the chosen scale is then certified (stepping down on failure).
@@ -200,6 +223,11 @@ def _step1(ctx, iso_q: dict[str, IsolatedLevels], previous: dict | None, form: s
         if r.ok:
             return _local_record(r, None, time.perf_counter() - t0, reused=True)
     estimate = _estimated_local(ctx, iso_q, form)
+    if estimate is None:
+        hopeless = _hopeless_at_origin(ctx, iso_q, form)
+        if hopeless is not None:
+            return StepRecord("local", False, None, None, time.perf_counter() - t0, {**hopeless, "gain_form": form,
+                                                                                     "tried": []})
     s = estimate if estimate is not None else SCALE_STEP
     tried, last = [], None
     while s > 0 and len(tried) < 8:

@@ -61,3 +61,19 @@ def negligible_shares(ctx, region: dict) -> dict[str, float]:
 def negligible_text(shares: dict[str, float]) -> str:
     """'A 0.31%, C 0.0012%': for the result line and the report."""
     return ", ".join(f"{n} {100 * s:.2g}%" for n, s in shares.items())
+
+
+def network_negligible(ir, network) -> dict[str, float]:
+    """The network form's subsystems whose slice {x_i : V(x_i, 0) <= c} (every other subsystem at its
+    origin) covers less than NEGLIGIBLE_SHARE of its domain box (grid estimates, report/network_sets.py)."""
+    from cvnl_lang.report.area import box_volume
+    from cvnl_lang.report.network_sets import NetworkSet
+    from cvnl_lang.verify.outputs.network_json import network_json
+    states = {s.name: [st.name for st in s.states] for s in ir.subsystems}
+    ns = NetworkSet(network_json(network), states)
+    out = {}
+    for s in ir.subsystems:
+        share = ns.slice_measure(s.name) / box_volume(s)
+        if share < NEGLIGIBLE_SHARE:
+            out[s.name] = share
+    return out

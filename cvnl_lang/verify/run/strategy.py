@@ -26,6 +26,7 @@ class Outcome:
     reason: str | None = None           # why the result is not "certified" (the result line's text)
     negligible: dict = field(default_factory=dict)   # subsystem -> share of its domain (run/region.py)
     guidance: object = None             # run/guidance.Guidance: what held a step back, checked suggestions
+    network: object = None              # steps/network.NetworkResult: the network certificate, when it was tried
 
 
 def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
@@ -101,6 +102,9 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         notes += diagnosis.notes
         advice = None
         if diagnosis.result != "refuted":
+            network = _network_form(ctx, timings, notes)
+            if network.ok:
+                return _network_outcome(ctx, iso, steps, network, timings, notes, t_all)
             progress.current().phase("checking which settings would let Step 1 certify")
             advice = guidance.after_local_failure(ctx, local, cache_dir)
             timings["guidance"] = advice.wall_s
@@ -169,6 +173,32 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
     outcome = Outcome("certified", region, iso, steps, ledger, 0.0, timings, notes, context=ctx)
     _judge_region(outcome, local, q_final is None, [uni, best], cache_dir)
     outcome.wall_s = time.perf_counter() - t_all
+    return outcome
+
+
+def _network_form(ctx, timings: dict, notes: list):
+    """The network certificate (steps/network.py), tried when the paper's Step 1 fails: couplings
+    that derive from shared potentials cancel in V = Σ S_i + Σ U_e, which no norm bound sees."""
+    from cvnl_lang.verify.steps.network import network_step
+    progress.current().phase("network certificate: subsystem and edge storages (the couplings' potentials)")
+    network = network_step(ctx)
+    timings["network"] = network.wall_s
+    if not network.ok:
+        notes.append("network certificate: not certified: " + "; ".join(network.failures[:3]))
+    return network
+
+
+def _network_outcome(ctx, iso, steps, network, timings, notes, t_all) -> Outcome:
+    notes.append(f"network certificate: V = sum of {len(network.structure.nodes)} subsystem and "
+                 f"{len(network.structure.edges)} edge storages, level {float(network.level):.6g} "
+                 "(the paper's Step 1 comparison failed; this form uses the couplings' shared potentials)")
+    outcome = Outcome("certified", {}, iso, steps, ctx.ledger, time.perf_counter() - t_all, timings, notes,
+                      context=ctx, network=network)
+    outcome.negligible = region_rules.network_negligible(ctx.ir, network)
+    if outcome.negligible:
+        outcome.notes.append(f"negligible region: {region_rules.negligible_text(outcome.negligible)} of the domain's "
+                             f"measure (below {region_rules.NEGLIGIBLE_SHARE:.0%}; the slice of "
+                             "{x in D : V(x) <= level} with every other subsystem at its origin)")
     return outcome
 
 

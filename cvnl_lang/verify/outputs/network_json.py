@@ -1,0 +1,35 @@
+"""certificate.json's ``network_certificate``: what the network form claims, for its checker
+(``verify/check/network.py``) to re-derive: the storages, the boxes, the cross-term weight, each
+local inequality's core box and the level."""
+from __future__ import annotations
+
+from fractions import Fraction
+
+
+def _f(q) -> str:
+    return str(Fraction(q))
+
+
+def network_json(result) -> dict:
+    from cvnl_lang.verify.arb.serialize import expr_to_json
+    att, st = result.attempt, result.structure
+    return {
+        "claim": "every trajectory from {x in D : V(x) <= level} converges to the origin, "
+                 "V = sum of the subsystem storages S_i and the edge storages U_e",
+        "epsilon_cross": _f(att.eps), "box_scale": _f(att.scale), "level": _f(result.level),
+        "level_float": float(result.level),
+        "boxes": {n: {str(v).split(".", 1)[1]: [_f(lo), _f(hi)] for v, (lo, hi) in box.items()}
+                  for n, box in att.boxes.items()},
+        "storages": {n: expr_to_json(att.faces[n]) for n in st.nodes},
+        "weights": {n: str(node.weight) for n, node in st.nodes.items()},
+        "edges": [{"a": e.a, "b": e.b, "storage": expr_to_json(e.storage), "weight": str(e.weight),
+                   "positions": [str(e.position_a), str(e.position_b)]} for e in st.edges],
+        "pieces": [{"id": p.id, **{k: v for k, v in p.meta.items()}, "strict": p.strict, "zero": p.zero,
+                    "variables": [str(v) for v in p.variables], "reduced": p.reduced,
+                    "core": None if p.core is None else {
+                        "radii": {str(v): _f(r) for v, r in p.core["radii"].items()},
+                        "scale": {str(v): _f(r) for v, r in p.core["scale"].items()}}}
+                   for p in att.pieces],
+        "face_minima": {n: _f(v) for n, v in result.face_minima.items()},
+        "wall_s": round(result.wall_s, 3),
+    }

@@ -1,0 +1,321 @@
+"""The network certificate: V = Σ_i S_i + Σ_e U_e from the model's energy structure, each of its
+local inequalities proved in one subsystem's or one edge's own variables.
+
+Claim (checked by ``verify/check/network.py``): with D = prod_i D_i a box inside the domains,
+  (node)  S_i > 0 and N_i = ∇S_i · f_i < 0 on D_i \\ {0};
+  (edge)  U_e >= 0 and E_e <= 0 on D_a × D_b (in z = q_a − q_b where they depend on it alone);
+  (level) S_i > c on every face of D_i, c > 0;
+the set R = {x in D : V(x) <= c} is positively invariant (V' = Σ N_i + Σ E_e <= 0, and V >= S_i > c
+on the boundary of D) and V' < 0 on R \\ {0}, so every trajectory from R converges to the origin.
+
+This module picks ε (the cross term) and D with numeric estimates (never a proof), asks the
+ledger for every proof and face query (``compiler/passes/network_queries.py``) and reads the
+level off the faces' certified bounds.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from fractions import Fraction
+
+import numpy as np
+import sympy as sp
+
+from cvnl_lang import progress
+from cvnl_lang.compiler.passes import energy
+from cvnl_lang.compiler.passes import network_queries as NQ
+from cvnl_lang.verify.contract import Answer
+
+TAU = Fraction(1, 2 ** 40)        # strictness of the node inequalities (S_i >= τ, N_i <= -τ off the core)
+LEVEL_SHRINK = Fraction(1, 2 ** 20)   # c sits this fraction below the faces' certified minimum
+BOX_SCALES = (Fraction(1), Fraction(4, 5), Fraction(3, 5), Fraction(2, 5), Fraction(1, 4))
+EPS_FRACTIONS = (Fraction(1, 4), Fraction(1, 8), Fraction(1, 2), Fraction(1, 16))
+CORE_FRACTION = Fraction(1, 4)     # the core box's half-width: this share of the box's nearer end
+GRID_POINTS = 4096                 # numeric probes per check (estimates that steer, never a proof)
+
+
+@dataclass
+class Piece:
+    """One local inequality "h <= 0" (h = -S_i, N_i, -U_e or E_e) in its own variables."""
+    id: str
+    variables: tuple
+    box: dict
+    h: sp.Expr
+    strict: bool
+    meta: dict
+    reduced: dict | None = None     # {"z": name, "a": position, "b": position} when h is in z = a − b
+    core: dict | None = None        # {"radii", "scale"} of its core box, once chosen
+
+    @property
+    def zero(self) -> bool:
+        return self.h == 0
+
+
+@dataclass
+class NetworkAttempt:
+    eps: Fraction
+    scale: Fraction
+    boxes: dict                     # subsystem -> {symbol: (lo, hi)}
+    pieces: list[Piece] = field(default_factory=list)
+    faces: dict = field(default_factory=dict)   # subsystem -> storage S_i
+    estimate_failure: str | None = None
+
+
+def _frac(x) -> Fraction:
+    return energy.as_fraction(x)
+
+
+def _rational(q: Fraction) -> sp.Rational:
+    return sp.Rational(q.numerator, q.denominator)
+
+
+def _domain_boxes(ir, structure, scale: Fraction) -> dict:
+    out = {}
+    for n, node in structure.nodes.items():
+        sub = ir.subsystem(n)
+        out[n] = {sym: (Fraction(st.lo) * scale, Fraction(st.hi) * scale) for sym, st in zip(node.symbols, sub.states)}
+    return out
+
+
+def _z_symbol(a: str, b: str) -> sp.Symbol:
+    return sp.Symbol(f"z_{a}_{b}", real=True)
+
+
+def build_pieces(structure, couplings, eps: Fraction, boxes: dict) -> list[Piece]:
+    pieces = []
+    for n, node in structure.nodes.items():
+        S = node.storage(_rational(eps))
+        var = tuple(node.symbols)
+        pieces.append(Piece(f"network.storage.{n}", var, boxes[n], -S, True, {"subsystem": n, "what": "storage"}))
+        pieces.append(Piece(f"network.decrease.{n}", var, boxes[n], energy.node_decrease(node, _rational(eps)), True,
+                            {"subsystem": n, "what": "decrease"}))
+    for e in structure.edges:
+        z = _z_symbol(e.a, e.b)
+        lo_a, hi_a = boxes[e.a][e.position_a]
+        lo_b, hi_b = boxes[e.b][e.position_b]
+        zbox = {z: (lo_a - hi_b, hi_a - lo_b)}
+        full_vars = tuple(structure.nodes[e.a].symbols) + tuple(structure.nodes[e.b].symbols)
+        full_box = {**boxes[e.a], **boxes[e.b]}
+        for what, h in (("storage", -e.storage), ("decrease", energy.edge_decrease(structure, e, couplings,
+                                                                                  _rational(eps)))):
+            meta = {"edge": [e.a, e.b], "what": what}
+            g = energy.reduced(h, e.position_a, e.position_b, z)
+            if g is not None:
+                pieces.append(Piece(f"network.{what}.{e.a}.{e.b}", (z,), zbox, g, False, meta,
+                                    {"z": z.name, "a": str(e.position_a), "b": str(e.position_b)}))
+            else:
+                used = tuple(v for v in full_vars if v in h.free_symbols) or full_vars[:1]
+                pieces.append(Piece(f"network.{what}.{e.a}.{e.b}", used, {v: full_box[v] for v in used}, h, False,
+                                    meta))
+    return pieces
+
+
+# ---------------------------------------------------------------- numeric estimates (steer only)
+def _grid(variables, box, count=GRID_POINTS) -> np.ndarray:
+    d = len(variables)
+    per = max(3, int(round(count ** (1.0 / d))) | 1)   # odd: the centre line is sampled
+    axes = [np.linspace(float(box[v][0]), float(box[v][1]), per) for v in variables]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.ravel() for m in mesh], axis=1)
+
+
+def _values(expr, variables, X) -> np.ndarray:
+    fn = sp.lambdify(list(variables), expr, modules="numpy")
+    out = fn(*[X[:, k] for k in range(X.shape[1])])
+    return np.broadcast_to(np.asarray(out, dtype=float), (X.shape[0],))
+
+
+def estimated_violation(piece: Piece) -> str | None:
+    """Where the piece's inequality fails on a grid of its box (None: nowhere on the grid)."""
+    if piece.zero:
+        return None
+    X = _grid(piece.variables, piece.box)
+    vals = _values(piece.h, piece.variables, X)
+    norm = np.sum(X ** 2, axis=1)
+    bad = (vals > 0) & (norm > 1e-18)
+    if piece.strict:
+        bad |= (vals >= 0) & (norm > 1e-18)
+    if not bad.any():
+        return None
+    k = int(np.argmax(np.where(bad, vals, -np.inf)))
+    where = ", ".join(f"{v} = {X[k, j]:.3g}" for j, v in enumerate(piece.variables))
+    return f"{piece.id}: {piece.h if len(str(piece.h)) < 80 else 'the expression'} = {vals[k]:.3g} > 0 at {where}"
+
+
+def _hessian_at_zero(h, variables) -> np.ndarray:
+    H = sp.hessian(h, variables).subs({v: 0 for v in variables})
+    return np.array(H.tolist(), dtype=float)
+
+
+def core_scaling(piece: Piece) -> dict:
+    """D = diag(1/sqrt|H_kk(0)|), rational: the Gershgorin rows of D H D then compare the off-diagonal
+    terms with 1."""
+    H0 = _hessian_at_zero(piece.h, piece.variables)
+    out = {}
+    for k, v in enumerate(piece.variables):
+        hk = abs(H0[k, k])
+        out[v] = Fraction(1) if hk < 1e-300 else Fraction(1 / math.sqrt(hk)).limit_denominator(10 ** 6)
+    return out
+
+
+def core_radii(piece: Piece, scale: dict) -> dict | None:
+    """The core box's half-widths: the largest of a few shrinking tries on which every scaled
+    Gershgorin row is negative on a grid (None when none is)."""
+    rows = NQ.gershgorin_rows(piece.h, piece.variables, scale)
+    reach = {v: min(-piece.box[v][0], piece.box[v][1]) for v in piece.variables}
+    share = CORE_FRACTION
+    for _ in range(6):
+        radii = {v: Fraction(reach[v] * share).limit_denominator(10 ** 6) for v in piece.variables}
+        inner = {v: (-radii[v], radii[v]) for v in piece.variables}
+        X = _grid(piece.variables, inner, 1024)
+        if all(np.all(_values(r, piece.variables, X) < 0) for r in rows):
+            return radii
+        share /= 2
+    return None
+
+
+def choose_eps(structure) -> Fraction | None:
+    """ε_max: the largest cross-term weight at which every node's storage has a positive definite
+    and its decrease a negative definite Hessian at the origin (bisection on a numeric test)."""
+    def ok(eps: float) -> bool:
+        e = Fraction(eps).limit_denominator(10 ** 6)
+        for node in structure.nodes.values():
+            S = node.storage(_rational(e))
+            N = energy.node_decrease(node, _rational(e))
+            if np.linalg.eigvalsh(_hessian_at_zero(S, node.symbols))[0] <= 0:
+                return False
+            if np.linalg.eigvalsh(_hessian_at_zero(N, node.symbols))[-1] >= 0:
+                return False
+        return True
+    lo, hi = 0.0, 4.0
+    if ok(hi):
+        return Fraction(4)
+    probe = 1e-3
+    if not ok(probe):
+        return None
+    lo = probe
+    for _ in range(20):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return Fraction(lo).limit_denominator(10 ** 4)
+
+
+def face_estimate(S, variables, box) -> float:
+    best = math.inf
+    for v in variables:
+        for end in box[v]:
+            rest = [u for u in variables if u != v]
+            if not rest:
+                best = min(best, float(S.subs(v, _rational(end))))
+                continue
+            X = _grid(rest, box, 1024)
+            best = min(best, float(np.min(_values(S.subs(v, _rational(end)), rest, X))))
+    return best
+
+
+def plan(ctx, structure) -> tuple[NetworkAttempt | None, list[str]]:
+    """The (ε, box) to prove: the largest box scale, then the ε fraction, whose pieces hold on the
+    grids; the failures seen on the way (for the diagnostic)."""
+    eps_max = choose_eps(structure)
+    seen = []
+    if eps_max is None:
+        return None, ["no cross-term weight ε makes every node's storage and decrease definite at the origin "
+                      "(a subsystem without damping?)"]
+    for scale in BOX_SCALES:
+        boxes = _domain_boxes(ctx.ir, structure, scale)
+        for frac in EPS_FRACTIONS:
+            eps = Fraction(eps_max * frac).limit_denominator(10 ** 4)
+            pieces = build_pieces(structure, ctx.der.couplings, eps, boxes)
+            failure = next((f for f in map(estimated_violation, pieces) if f), None)
+            if failure is None:
+                att = NetworkAttempt(eps, scale, boxes, pieces)
+                att.faces = {n: node.storage(_rational(eps)) for n, node in structure.nodes.items()}
+                return att, seen
+            seen.append(f"box scale {scale}, ε = {eps}: {failure}")
+    return None, seen
+
+
+# ---------------------------------------------------------------- proofs
+def obligations_of(piece: Piece):
+    if piece.zero:
+        return []
+    scale = core_scaling(piece)
+    radii = core_radii(piece, scale)
+    if radii is None:
+        return None
+    piece.core = {"radii": radii, "scale": scale}
+    return NQ.tight(piece.id, piece.variables, piece.box, piece.h, radii, scale, TAU if piece.strict else Fraction(0),
+                    piece.meta)
+
+
+@dataclass
+class NetworkResult:
+    ok: bool
+    level: Fraction | None
+    attempt: NetworkAttempt | None
+    structure: object
+    entries: list = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+    face_minima: dict = field(default_factory=dict)
+
+
+def prove_attempt(ctx, structure, att: NetworkAttempt) -> NetworkResult:
+    obs, failures = [], []
+    for piece in att.pieces:
+        got = obligations_of(piece)
+        if got is None:
+            failures.append(f"{piece.id}: no core box around the origin on which its Hessian is definite")
+        else:
+            obs += got
+    face_obs = []
+    for n, S in att.faces.items():
+        face_obs += NQ.faces(f"network.face.{n}", tuple(structure.nodes[n].symbols), att.boxes[n], S,
+                             {"subsystem": n})
+    res = NetworkResult(False, None, att, structure, failures=failures)
+    if failures:
+        return res
+    with ctx.ledger.recording() as rec:
+        with progress.current().activity(f"network certificate: {len(obs)} local proofs, {len(face_obs)} face "
+                                         "queries"):
+            proofs = ctx.ledger.prove_many(obs)
+            sups = ctx.ledger.sup_many(face_obs)
+    res.entries = rec.entries
+    res.failures = [f"{e.id}: {e.answer}" for e in proofs if e.answer != Answer.PROVED]
+    minima = {}
+    for ob, e in zip(face_obs, sups):
+        n = ob.meta["subsystem"]
+        if e.answer != Answer.BOUNDED:
+            res.failures.append(f"{e.id}: {e.answer}")
+            continue
+        minima[n] = min(minima.get(n, Fraction(10 ** 30)), -Fraction(e.bound))
+    res.face_minima = minima
+    if res.failures:
+        return res
+    low = min(minima.values())
+    if low <= 0:
+        res.failures.append(f"the storages' smallest value on their boxes' faces is {float(low):.3g}, not positive")
+        return res
+    res.level = low - low * LEVEL_SHRINK
+    res.ok = True
+    return res
+
+
+def network_step(ctx) -> NetworkResult:
+    """Detect the structure, plan, prove; a result whose failures say what held it back."""
+    t0 = time.perf_counter()
+    try:
+        structure = energy.detect(ctx.der)
+    except energy.NotApplicable as e:
+        return NetworkResult(False, None, None, None, failures=[f"no energy structure: {e}"],
+                             wall_s=time.perf_counter() - t0)
+    progress.current().line(f"network certificate: {len(structure.nodes)} subsystem storages, "
+                            f"{len(structure.edges)} edge storages")
+    att, seen = plan(ctx, structure)
+    if att is None:
+        return NetworkResult(False, None, None, structure, failures=seen[-3:] or ["no box passes the estimates"],
+                             wall_s=time.perf_counter() - t0)
+    res = prove_attempt(ctx, structure, att)
+    res.wall_s = time.perf_counter() - t0
+    return res
