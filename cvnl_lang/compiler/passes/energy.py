@@ -12,12 +12,15 @@ This pass finds that structure symbolically and builds
 * **edge storage** U_e = w_e Φ_e for the couplings a <- b and b <- a: Φ_e(q_a, q_b) with
   ∂Φ_e/∂q_a = −G_ab and ∂Φ_e/∂q_b = −c G_ba for a positive constant c, found by integrating
   G_ab along q_a and checked as an exact identity;
-* **node storage** S_i = μ_i (Σ γ v²/2 + P_i(q) + ε Σ q v): the kinetic part, the potential P_i of
-  the subsystem's own force at rest (−∂P_i/∂q = f_v(q, v = 0), checked exactly) and a cross term
-  ε q v that makes the decrease strict (without it V' = −Σ damping ≤ 0 only);
-* **weights** μ_i (one per subsystem) and w_e = μ_a with μ_b = c μ_a, so that each coupling's work
-  on its target's kinetic part cancels the edge storage's change: a linear system over the graph,
-  solved exactly; a cycle whose weights disagree makes the structure inapplicable.
+* **node storage** S_i = Σ_a κ_a (γ_a v_a²/2 + ε q_a v_a) + P_i(q): the kinetic part, the
+  potential P_i of the subsystem's own weighted force at rest (−∂P_i/∂q_a = κ_a f_{v_a}(q, v = 0),
+  checked exactly) and a cross term ε q v that makes the decrease strict (without it
+  V' = −Σ damping ≤ 0 only);
+* **weights** κ, one per position–velocity pair (a mass, up to one scale per connected part): inside
+  a subsystem κ_b / κ_a = (∂f_{v_a}/∂q_b) / (∂f_{v_b}/∂q_a) makes its force at rest a gradient; along
+  an edge w_e = κ_a and κ_b = c κ_a make each coupling's work on its target's kinetic part cancel
+  the edge storage's change. Both are ratios on one graph, solved exactly; a cycle whose ratios
+  disagree makes the structure inapplicable.
 
 Then V' = Σ_i N_i(x_i) + Σ_e E_e(x_a, x_b) exactly, N_i = ∇S_i · f_i and
 E_e = ∇S_a · G_ab + ∇S_b · G_ba + ∇U_e · (f_a, f_b) (U_e reads positions only, whose equations carry
@@ -50,13 +53,14 @@ class Node:
     symbols: list
     f: sp.Matrix
     pairs: list[Pair]
-    potential: sp.Expr           # P_i(q): −∂P_i/∂q = f_v(q, v = 0)
-    weight: sp.Rational = sp.Integer(1)
+    weights: list = field(default_factory=list)     # κ_a per pair
+    potential: sp.Expr = sp.Integer(0)               # P_i(q): −∂P_i/∂q_a = κ_a f_{v_a}(q, v = 0)
 
     def storage(self, eps) -> sp.Expr:
-        kinetic = sum(p.gamma * p.velocity ** 2 / 2 for p in self.pairs)
-        cross = sum(p.position * p.velocity for p in self.pairs)
-        return sp.expand(self.weight * (kinetic + self.potential + sp.Rational(eps) * cross))
+        eps = eps if isinstance(eps, sp.Expr) else sp.Rational(eps)   # a number, or a symbol for all ε at once
+        own = sum(k * (p.gamma * p.velocity ** 2 / 2 + eps * p.position * p.velocity)
+                  for k, p in zip(self.weights, self.pairs))
+        return sp.expand(own + self.potential)
 
 
 @dataclass
@@ -110,14 +114,18 @@ def find_pairs(name: str, symbols: list, f: sp.Matrix) -> list[Pair]:
     return pairs
 
 
-def own_potential(name: str, symbols: list, f: sp.Matrix, pairs: list[Pair]) -> sp.Expr:
-    """P(q) with −∂P/∂q_a = f_{v_a}(q, v = 0), P(0) = 0, or NotApplicable."""
-    index = {s: k for k, s in enumerate(symbols)}
-    at_rest = {p.velocity: 0 for p in pairs}
-    forces = [sp.expand(f[index[p.velocity]].subs(at_rest)) for p in pairs]
-    qs = [p.position for p in pairs]
+def forces_at_rest(node: Node) -> list[sp.Expr]:
+    index = {s: k for k, s in enumerate(node.symbols)}
+    at_rest = {p.velocity: 0 for p in node.pairs}
+    return [sp.expand(node.f[index[p.velocity]].subs(at_rest)) for p in node.pairs]
+
+
+def own_potential(node: Node) -> sp.Expr:
+    """P(q) with −∂P/∂q_a = κ_a f_{v_a}(q, v = 0), P(0) = 0, or NotApplicable."""
+    forces = [k * F for k, F in zip(node.weights, forces_at_rest(node))]
+    qs = [p.position for p in node.pairs]
     t = sp.Symbol("_t", real=True)
-    if len(pairs) == 1:
+    if len(qs) == 1:
         s = sp.Symbol("_s", real=True)
         P = -sp.integrate(forces[0].subs(qs[0], s), (s, 0, qs[0]))
     else:   # the line integral from 0 along the ray t q
@@ -126,8 +134,39 @@ def own_potential(name: str, symbols: list, f: sp.Matrix, pairs: list[Pair]) -> 
     P = sp.expand(sp.piecewise_fold(P))
     if P.has(sp.Integral, sp.Piecewise) or any(sp.expand(sp.diff(P, q) + F, trig=True) != 0
                                                for q, F in zip(qs, forces)):
-        raise NotApplicable(f"{name}: its force at rest is not the gradient of a potential")
+        raise NotApplicable(f"{node.name}: its force at rest is not the gradient of a potential")
     return P
+
+
+def _constant_ratio(num: sp.Expr, den: sp.Expr, variables) -> sp.Rational | None:
+    """num / den when it is one positive rational constant (read at a probe point, then checked as
+    an exact identity), else None."""
+    probe = {v: _PROBE[k % 2] * (k + 1) for k, v in enumerate(sorted(variables, key=str))}
+    d = sp.N(den.subs(probe), 40)
+    if den == 0 or abs(d) < 1e-30:
+        return None
+    c = sp.nsimplify(sp.N(num.subs(probe), 40) / d, rational=True, tolerance=1e-25)
+    if isinstance(c, sp.Rational) and c > 0 and sp.expand(num - c * den, trig=True) == 0:
+        return c
+    return None
+
+
+def inner_ratios(node: Node) -> list[tuple[int, int, sp.Rational]]:
+    """(a, b, κ_b / κ_a) for the pairs of a subsystem whose forces at rest depend on each other."""
+    forces = forces_at_rest(node)
+    qs = [p.position for p in node.pairs]
+    out = []
+    for a in range(len(qs)):
+        for b in range(a + 1, len(qs)):
+            J_ab, J_ba = sp.expand(sp.diff(forces[a], qs[b])), sp.expand(sp.diff(forces[b], qs[a]))
+            if J_ab == 0 and J_ba == 0:
+                continue
+            r = _constant_ratio(J_ab, J_ba, qs)   # κ_a J_ab = κ_b J_ba
+            if r is None:
+                raise NotApplicable(f"{node.name}: the forces of {qs[a]} and {qs[b]} on each other are not one "
+                                    "potential's")
+            out.append((a, b, r))
+    return out
 
 
 def edge_potential(a: str, b: str, G_ab: sp.Expr, G_ba: sp.Expr, q_a: sp.Symbol, q_b: sp.Symbol) -> Edge:
@@ -136,12 +175,10 @@ def edge_potential(a: str, b: str, G_ab: sp.Expr, G_ba: sp.Expr, q_a: sp.Symbol,
     phi_a = -sp.integrate(G_ab.subs(q_a, s), (s, 0, q_a))
     need = sp.expand(sp.diff(phi_a, q_b), trig=True)            # = c (G_ba(0, q_b) − G_ba)
     given = sp.expand(G_ba.subs(q_a, 0) - G_ba, trig=True)
-    probe = {q_a: _PROBE[0], q_b: _PROBE[1]}
-    g = sp.N(given.subs(probe), 40)
-    if given == 0 or abs(g) < 1e-30:
+    if given == 0:
         raise NotApplicable(f"{a} <-> {b}: the coupling {b} <- {a} does not depend on {q_a}: no shared potential")
-    c = sp.nsimplify(sp.N(need.subs(probe), 40) / g, rational=True, tolerance=1e-25)
-    if not (isinstance(c, sp.Rational) and c > 0) or sp.expand(need - c * given, trig=True) != 0:
+    c = _constant_ratio(need, given, [q_a, q_b])
+    if c is None:
         raise NotApplicable(f"{a} <-> {b}: the couplings both ways are not one potential's forces")
     phi = sp.expand(phi_a - c * sp.integrate(G_ba.subs({q_a: 0, q_b: s}), (s, 0, q_b)))
     return Edge(a, b, q_a, q_b, phi, c)
@@ -172,8 +209,7 @@ def detect(der) -> EnergyStructure:
     """The energy structure of a derivation (``compiler.passes.derive``), or NotApplicable."""
     nodes = {}
     for name, sd in der.subsystems.items():
-        pairs = find_pairs(name, list(sd.symbols), sd.f)
-        nodes[name] = Node(name, list(sd.symbols), sd.f, pairs, own_potential(name, list(sd.symbols), sd.f, pairs))
+        nodes[name] = Node(name, list(sd.symbols), sd.f, find_pairs(name, list(sd.symbols), sd.f))
     rows = {}
     for (t, s), cd in der.couplings.items():
         nt, ns = nodes[t], nodes[s]
@@ -191,38 +227,49 @@ def detect(der) -> EnergyStructure:
             raise NotApplicable(f"{t} <-> {s}: the two couplings read other positions")
         edges.append(edge_potential(t, s, g_ts, g_st, q_t, q_s))
     _weights(nodes, edges)
+    for node in nodes.values():
+        node.potential = own_potential(node)
     return EnergyStructure(nodes, edges)
 
 
+def _pair_of(node: Node, position) -> int:
+    return next(k for k, p in enumerate(node.pairs) if p.position == position)
+
+
 def _weights(nodes: dict[str, Node], edges: list[Edge]) -> None:
-    """μ_b = c μ_a on every edge (w_e = μ_a), solved from one root per connected part and checked
-    on every edge exactly."""
-    neighbours: dict[str, list] = {n: [] for n in nodes}
+    """κ on the graph of pairs: ratios inside subsystems (inner_ratios) and along edges (κ_b = c κ_a),
+    solved from one root per connected part and checked on every ratio exactly; then scaled so that
+    the largest κ is 1 (the storages keep the model's own size)."""
+    ratios = []      # ((subsystem, pair), (subsystem, pair), κ_second / κ_first)
+    for n, node in nodes.items():
+        ratios += [((n, a), (n, b), r) for a, b, r in inner_ratios(node)]
     for e in edges:
-        neighbours[e.a].append((e.b, e.ratio))
-        neighbours[e.b].append((e.a, 1 / e.ratio))
-    weight: dict[str, sp.Rational] = {}
-    for root in nodes:
+        ratios.append(((e.a, _pair_of(nodes[e.a], e.position_a)), (e.b, _pair_of(nodes[e.b], e.position_b)),
+                       e.ratio))
+    neighbours: dict = {(n, k): [] for n, node in nodes.items() for k in range(len(node.pairs))}
+    for u, v, r in ratios:
+        neighbours[u].append((v, r))
+        neighbours[v].append((u, 1 / r))
+    weight: dict = {}
+    for root in neighbours:
         if root in weight:
             continue
         weight[root] = sp.Integer(1)
         todo = [root]
         while todo:
-            n = todo.pop()
-            for m, r in neighbours[n]:
-                if m not in weight:
-                    weight[m] = weight[n] * r
-                    todo.append(m)
-    for e in edges:
-        if weight[e.b] != e.ratio * weight[e.a]:
-            raise NotApplicable(f"the edge potentials' weights disagree around a cycle through {e.a} and {e.b}")
-        e.weight = weight[e.a]
-    # scale so that the largest weight is 1: the storages keep the model's own size
+            u = todo.pop()
+            for v, r in neighbours[u]:
+                if v not in weight:
+                    weight[v] = weight[u] * r
+                    todo.append(v)
+    for u, v, r in ratios:
+        if weight[v] != r * weight[u]:
+            raise NotApplicable(f"the potentials' weights disagree around a cycle through {u[0]} and {v[0]}")
     top = max(weight.values())
     for n, node in nodes.items():
-        node.weight = weight[n] / top
+        node.weights = [weight[(n, k)] / top for k in range(len(node.pairs))]
     for e in edges:
-        e.weight = e.weight / top
+        e.weight = weight[(e.a, _pair_of(nodes[e.a], e.position_a))] / top
 
 
 def as_fraction(x) -> Fraction:

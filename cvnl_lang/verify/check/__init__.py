@@ -12,7 +12,8 @@ It does not trust any number the pipeline reports: each step's levels, Λ, p, ga
 boxes are re-derived from answers whose obligations are rebuilt here and compared exactly, and
 every answer used is re-checked leaf by leaf. A refuted certificate's claim (the origin is
 unstable) is re-derived by refutation.py from the model alone: exact A = Df(0), an eigenvalue
-proved in Re > 0 with arb.
+proved in Re > 0 with arb. A network certificate (``"form": "network"``) is re-derived by
+network.py: its storages' local inequalities, their split of V' and its level.
 """
 from __future__ import annotations
 
@@ -68,9 +69,13 @@ def check_certificate(cert: dict, base_dir: str, jobs: int = 1, leaves: bool = T
             return report
         if not isinstance(cert, dict) or cert.get("result") != "certified":
             raise CheckFailure("result", "the certificate claims neither a certified region nor a refutation")
-        arg = Argument(cert, read_model(cert), answers)
-        _derive(cert, arg)
-        report.conclusions = arg.conclusions
+        if cert.get("form") == "network":     # network.py: V = Σ S_i + Σ U_e, one level
+            from .network import derive_network
+            report.conclusions = derive_network(cert, read_model(cert), answers)
+        else:
+            arg = Argument(cert, read_model(cert), answers)
+            _derive(cert, arg)
+            report.conclusions = arg.conclusions
     except CheckFailure as f:
         report.failure = str(f)
         report.answers_used = len(answers.used)

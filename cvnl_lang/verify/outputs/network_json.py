@@ -16,12 +16,12 @@ def network_json(result) -> dict:
     return {
         "claim": "every trajectory from {x in D : V(x) <= level} converges to the origin, "
                  "V = sum of the subsystem storages S_i and the edge storages U_e",
-        "epsilon_cross": _f(att.eps), "box_scale": _f(att.scale), "level": _f(result.level),
+        "strictness": _f(result.strictness), "epsilon_cross": _f(att.eps), "box_scale": _f(att.scale), "level": _f(result.level),
         "level_float": float(result.level),
         "boxes": {n: {str(v).split(".", 1)[1]: [_f(lo), _f(hi)] for v, (lo, hi) in box.items()}
                   for n, box in att.boxes.items()},
         "storages": {n: expr_to_json(att.faces[n]) for n in st.nodes},
-        "weights": {n: str(node.weight) for n, node in st.nodes.items()},
+        "weights": {n: {str(p.velocity): str(k) for p, k in zip(node.pairs, node.weights)} for n, node in st.nodes.items()},
         "edges": [{"a": e.a, "b": e.b, "storage": expr_to_json(e.storage), "weight": str(e.weight),
                    "positions": [str(e.position_a), str(e.position_b)]} for e in st.edges],
         "pieces": [{"id": p.id, **{k: v for k, v in p.meta.items()}, "strict": p.strict, "zero": p.zero,

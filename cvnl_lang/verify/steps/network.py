@@ -82,14 +82,38 @@ def _z_symbol(a: str, b: str) -> sp.Symbol:
     return sp.Symbol(f"z_{a}_{b}", real=True)
 
 
-def build_pieces(structure, couplings, eps: Fraction, boxes: dict) -> list[Piece]:
+EPS = sp.Symbol("_eps", real=True)   # the cross-term weight, kept symbolic until chosen
+
+
+@dataclass
+class Terms:
+    """Every storage and decrease term with ε symbolic (each is affine in ε): derived once, then
+    evaluated at each ε the plan tries."""
+    node_storage: dict
+    node_decrease: dict
+    edge_storage: dict
+    edge_decrease: dict
+
+
+def derive_terms(structure, couplings) -> Terms:
+    nodes = structure.nodes
+    return Terms({n: node.storage(EPS) for n, node in nodes.items()},
+                 {n: energy.node_decrease(node, EPS) for n, node in nodes.items()},
+                 {(e.a, e.b): e.storage for e in structure.edges},
+                 {(e.a, e.b): energy.edge_decrease(structure, e, couplings, EPS) for e in structure.edges})
+
+
+def _at(expr, eps: Fraction) -> sp.Expr:
+    return sp.expand(expr.subs(EPS, _rational(eps)))
+
+
+def build_pieces(structure, terms: Terms, eps: Fraction, boxes: dict) -> list[Piece]:
     pieces = []
     for n, node in structure.nodes.items():
-        S = node.storage(_rational(eps))
-        var = tuple(node.symbols)
-        pieces.append(Piece(f"network.storage.{n}", var, boxes[n], -S, True, {"subsystem": n, "what": "storage"}))
-        pieces.append(Piece(f"network.decrease.{n}", var, boxes[n], energy.node_decrease(node, _rational(eps)), True,
-                            {"subsystem": n, "what": "decrease"}))
+        for what, h in (("storage", -_at(terms.node_storage[n], eps)), ("decrease", _at(terms.node_decrease[n], eps))):
+            var = tuple(v for v in node.symbols if v in h.free_symbols)
+            pieces.append(Piece(f"network.{what}.{n}", var, {v: boxes[n][v] for v in var}, h, True,
+                                {"subsystem": n, "what": what}))
     for e in structure.edges:
         z = _z_symbol(e.a, e.b)
         lo_a, hi_a = boxes[e.a][e.position_a]
@@ -97,15 +121,15 @@ def build_pieces(structure, couplings, eps: Fraction, boxes: dict) -> list[Piece
         zbox = {z: (lo_a - hi_b, hi_a - lo_b)}
         full_vars = tuple(structure.nodes[e.a].symbols) + tuple(structure.nodes[e.b].symbols)
         full_box = {**boxes[e.a], **boxes[e.b]}
-        for what, h in (("storage", -e.storage), ("decrease", energy.edge_decrease(structure, e, couplings,
-                                                                                  _rational(eps)))):
+        for what, h in (("storage", -terms.edge_storage[(e.a, e.b)]),
+                        ("decrease", _at(terms.edge_decrease[(e.a, e.b)], eps))):
             meta = {"edge": [e.a, e.b], "what": what}
             g = energy.reduced(h, e.position_a, e.position_b, z)
             if g is not None:
                 pieces.append(Piece(f"network.{what}.{e.a}.{e.b}", (z,), zbox, g, False, meta,
                                     {"z": z.name, "a": str(e.position_a), "b": str(e.position_b)}))
             else:
-                used = tuple(v for v in full_vars if v in h.free_symbols) or full_vars[:1]
+                used = tuple(v for v in full_vars if v in h.free_symbols)
                 pieces.append(Piece(f"network.{what}.{e.a}.{e.b}", used, {v: full_box[v] for v in used}, h, False,
                                     meta))
     return pieces
@@ -175,19 +199,20 @@ def core_radii(piece: Piece, scale: dict) -> dict | None:
     return None
 
 
-def choose_eps(structure) -> Fraction | None:
+def choose_eps(structure, terms: Terms) -> Fraction | None:
     """ε_max: the largest cross-term weight at which every node's storage has a positive definite
-    and its decrease a negative definite Hessian at the origin (bisection on a numeric test)."""
+    and its decrease a negative definite Hessian at the origin (bisection on a numeric test; the
+    Hessians at 0 are affine in ε, so each is derived once)."""
+    mats = []
+    for n, node in structure.nodes.items():
+        for expr, sign in ((terms.node_storage[n], 1.0), (terms.node_decrease[n], -1.0)):
+            H = sp.hessian(expr, node.symbols).subs({v: 0 for v in node.symbols})
+            H0 = np.array(H.subs(EPS, 0).tolist(), dtype=float)
+            H1 = np.array(H.subs(EPS, 1).tolist(), dtype=float) - H0
+            mats.append((sign * H0, sign * H1))
+
     def ok(eps: float) -> bool:
-        e = Fraction(eps).limit_denominator(10 ** 6)
-        for node in structure.nodes.values():
-            S = node.storage(_rational(e))
-            N = energy.node_decrease(node, _rational(e))
-            if np.linalg.eigvalsh(_hessian_at_zero(S, node.symbols))[0] <= 0:
-                return False
-            if np.linalg.eigvalsh(_hessian_at_zero(N, node.symbols))[-1] >= 0:
-                return False
-        return True
+        return all(np.linalg.eigvalsh(A + eps * B)[0] > 0 for A, B in mats)
     lo, hi = 0.0, 4.0
     if ok(hi):
         return Fraction(4)
@@ -217,7 +242,8 @@ def face_estimate(S, variables, box) -> float:
 def plan(ctx, structure) -> tuple[NetworkAttempt | None, list[str]]:
     """The (ε, box) to prove: the largest box scale, then the ε fraction, whose pieces hold on the
     grids; the failures seen on the way (for the diagnostic)."""
-    eps_max = choose_eps(structure)
+    terms = derive_terms(structure, ctx.der.couplings)
+    eps_max = choose_eps(structure, terms)
     seen = []
     if eps_max is None:
         return None, ["no cross-term weight ε makes every node's storage and decrease definite at the origin "
@@ -226,11 +252,11 @@ def plan(ctx, structure) -> tuple[NetworkAttempt | None, list[str]]:
         boxes = _domain_boxes(ctx.ir, structure, scale)
         for frac in EPS_FRACTIONS:
             eps = Fraction(eps_max * frac).limit_denominator(10 ** 4)
-            pieces = build_pieces(structure, ctx.der.couplings, eps, boxes)
+            pieces = build_pieces(structure, terms, eps, boxes)
             failure = next((f for f in map(estimated_violation, pieces) if f), None)
             if failure is None:
                 att = NetworkAttempt(eps, scale, boxes, pieces)
-                att.faces = {n: node.storage(_rational(eps)) for n, node in structure.nodes.items()}
+                att.faces = {n: _at(terms.node_storage[n], eps) for n in structure.nodes}
                 return att, seen
             seen.append(f"box scale {scale}, ε = {eps}: {failure}")
     return None, seen
@@ -259,6 +285,7 @@ class NetworkResult:
     failures: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     face_minima: dict = field(default_factory=dict)
+    strictness: Fraction = TAU
 
 
 def prove_attempt(ctx, structure, att: NetworkAttempt) -> NetworkResult:
