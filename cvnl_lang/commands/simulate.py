@@ -31,13 +31,15 @@ def run(args) -> int:
     except EmptyRegion as e:
         print(f"nothing to simulate: {e}")
         return 2
-    except (KeyError, TypeError, ValueError) as e:
+    except (KeyError, TypeError, ValueError, ArithmeticError) as e:
         raise ModelError([Diagnostic("E401", f"the certificate at {path} cannot be simulated: "
                                              f"{type(e).__name__}: {e}")]) from None
+    if r.get("form") == "network":
+        print("network form: the certified set is R = {x in D : V(x) <= c}, one set in the whole network's space")
     print(f"inside the certified set: {r['inside_converged']}/{r['inside']} trajectories converged")
     if r.get("note"):
         print(f"note: {r['note']}")
-    print(f"just outside it (V_i <= 2 level_i, some i outside): {r['outside_converged']}/{r['outside']} converged "
+    print(f"just outside it ({r['outside_rule']}): {r['outside_converged']}/{r['outside']} converged "
           f"(the certificate is conservative where these converge)")
     print(json.dumps(r))
     return 0 if r["inside_converged"] == r["inside"] else 1

@@ -9,7 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cvnl_lang.report.set_plots import certified_sets, missing_set_note, sets_figure
+from cvnl_lang.report.set_plots import certified_sets, missing_set_note, network_sets_figure, sets_figure
+
+# draws from the network form's set R whose projections the plots show (report/network_sets.py)
+NETWORK_PLOT_DRAWS = 3000
 
 
 def _save(fig, path: Path) -> list[Path]:
@@ -30,19 +33,26 @@ def chains_to_plot(outcome) -> list:
             if st.ok and st.detail and st.detail.get("chain") is not None and st.detail.get("kind_best")]
 
 
-def plot_notes(outcome) -> list[str]:
-    """What the plots leave out, and why (the report lists these beside the plots)."""
+def plot_notes(outcome, network: bool = False) -> list[str]:
+    """What the plots leave out, and why (the report lists these beside the plots). network: the
+    run certified the network form, whose plots show R's slices and projections."""
     notes = []
+    if network:
+        notes.append("sets_<subsystem>: the network set R seen in each subsystem's states: its slice "
+                     "{x_i in D_i : V(x_i, 0) <= c} (every other subsystem at its origin) as a curve, "
+                     f"{NETWORK_PLOT_DRAWS} draws from R projected onto the subsystem as points, the box D_i "
+                     "and the isolated sets")
     if not chains_to_plot(outcome):
         notes.append("no convergence plot: no reach step certified a chain"
                      + ("" if getattr(outcome, "result", None) in ("certified", None) else f" (result {outcome.result})"))
     return notes
 
 
-def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None) -> list[Path]:
+def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None, network_set=None) -> list[Path]:
     """truth_masks: the report's simulation estimates per subsystem (``build_report``'s
-    ``_truth_masks``), drawn as boundaries on the 2-D plots. A run with no certified reach chain
-    gets no convergence plot (an empty one said nothing); one left by an earlier run is removed."""
+    ``_truth_masks``), drawn as boundaries on the 2-D plots. network_set: the network form's set R
+    (report/network_sets.py), or None. A run with no certified reach chain gets no convergence plot
+    (an empty one said nothing); one left by an earlier run is removed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -55,10 +65,17 @@ def plot_all(ctx, outcome, out_dir: Path, truth_masks: dict | None = None) -> li
         kind = "quadratic" if "quadratic" in st.name else st.name[6:].split(")")[0]
         final_kind_levels[kind] = st.levels
     truth = truth_masks or {}
+    draws = None
+    if network_set is not None:
+        draws = network_set.draws(NETWORK_PLOT_DRAWS, np.random.default_rng(0), inside=True)
     for sub in ctx.ir.subsystems:
         sets = certified_sets(outcome, ctx.candidates, sub.name, final_kind_levels)
-        fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name),
-                          note=missing_set_note(outcome, sets))
+        if network_set is not None:
+            fig = network_sets_figure(plt, ctx.ir.network, sub, network_set, draws, sets, ctx.candidates,
+                                      truth.get(sub.name))
+        else:
+            fig = sets_figure(plt, ctx.ir.network, sub, sets, ctx.candidates, truth.get(sub.name),
+                              note=missing_set_note(outcome, sets))
         written += _save(fig, plot_dir / f"sets_{sub.name}")
         plt.close(fig)
     chains = chains_to_plot(outcome)

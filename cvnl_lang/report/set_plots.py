@@ -198,3 +198,103 @@ def _slices_figure(plt, network, sub, sets, candidates):
     which = "the three coordinate planes" if dim == 3 else "the first two coordinate planes"
     fig.suptitle(f"{network}: {n} ({dim}-D: slices through the origin on {which})", fontsize=9)
     return fig
+
+
+# ---------------------------------------------------------------- the network form (report/network_sets.py)
+SLICE_STYLE = ("k", "slice of R: V(x_i, 0) = c, the other subsystems at their origin")
+DRAW_COLOR = "tab:orange"
+BOX_COLOR = "0.45"
+
+
+def network_sets_figure(plt, network: str, sub, ns, draws: np.ndarray, sets: list[CertifiedSet], candidates,
+                        truth: dict | None = None):
+    """Subsystem ``sub``'s view of the network set R = {x in D : V(x) <= c}: the slice's boundary
+    (V(x_i, 0) = c on D_i), the projection of ``draws`` (points of R) onto its states, the box D_i,
+    and beside them the isolated sets of ``sets``. 1-D: the slice as intervals; 3-D and more: the
+    first coordinate planes, as for product sets."""
+    dim = len(sub.states)
+    projected = ns.project(draws, sub.name) if draws.shape[0] else np.zeros((0, dim))
+    if dim == 1:
+        fig = _network_interval_figure(plt, network, sub, ns, projected)
+    else:
+        planes = [(0, 1)] if dim == 2 else _planes(dim)
+        fig, axes = plt.subplots(1, len(planes), figsize=(4.4 * len(planes), 5.9), squeeze=False,
+                                 layout="constrained")
+        fig.get_layout_engine().set(rect=(0, 0.06, 1, 0.94))  # room for the note under the axes
+        for k, (ax, (i, j)) in enumerate(zip(axes[0], planes)):
+            _network_plane(ax, sub, ns, projected, sets, candidates, i, j, legend=k == 0)
+            if dim == 2 and truth:
+                _truth_contours(ax, truth)
+        _legend(axes[0][0], fontsize=6.5, loc="lower right", markerscale=6)
+        which = "" if dim == 2 else f" ({dim}-D: coordinate planes through the origin)"
+        fig.suptitle(f"{network}: {sub.name}, network form{which}", fontsize=9)
+    fig.text(0.5, 0.005, "R is one set in the whole network's space: the curve is its slice with every other "
+             f"subsystem at its origin; the points are {draws.shape[0]} draws from R seen in {sub.name}'s states "
+             "(they may lie outside the slice)", ha="center", va="bottom", fontsize=6, wrap=True, color="0.3")
+    return fig
+
+
+def _network_plane(ax, sub, ns, projected, sets, candidates, i: int, j: int, legend: bool) -> None:
+    """One coordinate plane (i, j) of subsystem ``sub``: the slice of R through the origin (its other
+    states at 0, clipped to D_i so that the curve closes along the box), the draws' projection, the
+    box, the isolated sets."""
+    n, box = sub.name, ns.box[sub.name]
+    xi = np.linspace(float(sub.states[i].lo), float(sub.states[i].hi), SLICE_POINTS)
+    xj = np.linspace(float(sub.states[j].lo), float(sub.states[j].hi), SLICE_POINTS)
+    A, B = np.meshgrid(xi, xj, indexing="ij")
+    P = np.zeros((A.size, len(sub.states)))
+    P[:, i], P[:, j] = A.ravel(), B.ravel()
+    V = ns.slice_values(n, P)
+    in_box = np.all((P >= box[:, 0]) & (P <= box[:, 1]), axis=1)
+    above = max(2.0 * ns.level, float(np.max(V)) + 1.0)
+    Z = np.where(in_box, V, above).reshape(len(xi), len(xj)).T
+    color, label = SLICE_STYLE
+    if float(np.min(Z)) < ns.level < float(np.max(Z)):
+        ax.contour(xi, xj, Z, levels=[ns.level], colors=[color], linewidths=1.6)
+    else:
+        label += " (covers the whole plot)" if ns.level >= float(np.max(Z)) else " (not in this plot)"
+    if legend:
+        ax.plot([], [], color=color, lw=1.6, label=label)
+    if projected.shape[0]:
+        ax.scatter(projected[:, i], projected[:, j], s=1.5, color=DRAW_COLOR, alpha=0.35, linewidths=0,
+                   label=f"draws from R, projected ({projected.shape[0]})" if legend else None, rasterized=True)
+    (lo_i, hi_i), (lo_j, hi_j) = box[i], box[j]
+    ax.plot([lo_i, hi_i, hi_i, lo_i, lo_i], [lo_j, lo_j, hi_j, hi_j, lo_j], color=BOX_COLOR, ls="-.", lw=1,
+            label=f"box D_{n}" if legend else None)
+    if len(sub.states) == 2:  # the isolated certificates beside R, as on the product form's plots
+        for s in sets:
+            Vs, _vol, axes = grid_values(candidates[s.kind][n], sub, PLOT_GRID)
+            lab = _contour(ax, axes[0], axes[1], Vs.reshape(len(axes[0]), len(axes[1])).T, s)
+            if legend:
+                ax.plot([], [], color=s.color, ls=s.linestyle, label=lab)
+    # a margin beyond the domain, so that a box D_i equal to the domain shows as a frame
+    pad_i, pad_j = 0.03 * (xi[-1] - xi[0]), 0.03 * (xj[-1] - xj[0])
+    ax.set_xlim(xi[0] - pad_i, xi[-1] + pad_i)
+    ax.set_ylim(xj[0] - pad_j, xj[-1] + pad_j)
+    ax.set_xlabel(f"{n}.{sub.states[i].name}")
+    ax.set_ylabel(f"{n}.{sub.states[j].name}")
+
+
+def _network_interval_figure(plt, network, sub, ns, projected):
+    n, st = sub.name, sub.states[0]
+    lo, hi = float(st.lo), float(st.hi)
+    x = np.linspace(lo, hi, LINE_POINTS)
+    V = ns.slice_values(n, x[:, None])
+    inside = (V <= ns.level) & (x >= ns.box[n][0, 0]) & (x <= ns.box[n][0, 1])
+    fig, ax = plt.subplots(figsize=(6.0, 2.2))
+    ax.broken_barh([(lo, hi - lo)], (0.65, 0.7), facecolors="0.92", edgecolors="0.6")
+    spans = [(a, b - a) for a, b in _runs(x, inside)]
+    if spans:
+        ax.broken_barh(spans, (0.75, 0.5), facecolors=SLICE_STYLE[0], alpha=0.8)
+    if projected.shape[0]:
+        ax.scatter(projected[:, 0], np.random.default_rng(0).uniform(-0.3, 0.3, projected.shape[0]), s=1.5,
+                   color=DRAW_COLOR, alpha=0.35, linewidths=0, rasterized=True)
+    ax.set_yticks([0, 1], [f"draws from R, projected ({projected.shape[0]})",
+                           "slice of R (others at origin)" + ("" if spans else ": too small to draw")], fontsize=7)
+    ax.set_ylim(-0.6, 1.6)
+    pad = 0.03 * (hi - lo)
+    ax.set_xlim(lo - pad, hi + pad)
+    ax.set_xlabel(f"{n}.{st.name} (grey: the domain [{st.lo}, {st.hi}])")
+    ax.set_title(f"{network}: {n}, network form (1-D)")
+    fig.tight_layout()
+    return fig

@@ -39,8 +39,12 @@ def _ask_measures(ctx, outcome, names) -> MeasureBook:
     return book
 
 
-def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | None = None) -> dict:
-    """simulation: trajectories simulated from the run's certificate (``verify.outputs.write``), or None."""
+def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | None = None,
+                 network_set=None) -> dict:
+    """simulation: trajectories simulated from the run's certificate (``verify.outputs.write``), or None.
+    network_set: the network form's set R (report/network_sets.py, read from the certificate), or None.
+    R is one set in the whole network's space, not a product of per-subsystem sets: the report's
+    "certified" measure of subsystem i is then the slice {x_i : V(x_i, 0) <= c}, and says so."""
     names = [s.name for s in ctx.ir.subsystems]
     book = _ask_measures(ctx, outcome, names)
     rows = []
@@ -73,6 +77,14 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
     for n, r in outcome.region.items():
         final_measures.update(book.table(r["candidate"], {n: r["level"]}))
     final_area = {n: m.value for n, m in final_measures.items()}
+    network_form = None
+    if network_set is not None:
+        from cvnl_lang.report.network_sets import network_figures
+        network_form = network_figures(network_set)
+        network_form["wall_s"] = outcome.timings.get("network")
+        rows.append({"step": "network form", "ok": True, "scale": None, "levels": {}, "area": {},
+                     "total_area": None, "wall_s": network_form["wall_s"], "network_level": network_form["level"]})
+        final_area = {n: sl["measure"] for n, sl in network_form["slices"].items()}
     dims = {s.name: len(s.states) for s in ctx.ir.subsystems}
     rep = {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,
             "total_label": total_label(dims.values()), "rows": rows, "final": final,
@@ -84,9 +96,13 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
             "twinned": outcome.ledger.twinned,
             "decided_ids": sorted({e.id for e in outcome.ledger.decided}),
             "reason": getattr(outcome, "reason", None), "negligible": dict(getattr(outcome, "negligible", {}) or {}),
-            "guidance": outcome.guidance.to_json() if getattr(outcome, "guidance", None) is not None else None}
+            "guidance": outcome.guidance.to_json() if getattr(outcome, "guidance", None) is not None else None,
+            "form": "network" if network_form else "product"}
+    if network_form:
+        # "network" is the network's name (as in certificate.json): the form's figures sit beside it
+        rep["network_form"] = network_form
     from cvnl_lang.report.plots import plot_notes
-    rep["plot_notes"] = plot_notes(outcome)
+    rep["plot_notes"] = plot_notes(outcome, network=network_form is not None)
     est = truth_estimates(ctx, final_area) if estimates else \
         {"estimate": True, "error": "skipped (--no-estimates)", "subsystems": {}, "total": {}}
     from cvnl_lang.report.truth import public
@@ -128,8 +144,17 @@ def render_markdown(rep: dict) -> str:
     names = rep["subsystems"]
     label = rep["total_label"]
     out = [f"# cvnl verification report: {rep['network']}", "", _result_headline(rep), ""]
-    summary = "Sum of certified measures" if label == "sum of measures" else "Total certified " + label.split()[-1]
-    out.append(f"{summary} (interconnected, final): **{rep['final_total_area']:.2f}**; "
+    net = rep.get("network_form")
+    if net:  # R is not a product of per-subsystem sets: what is added are its slices, and it says so
+        dim = sum(rep["dimensions"].values())
+        kinds = "slice areas" if label == "total area" else "slice measures"
+        head = (f"Certified set (network form): R = {{x in D : V(x) <= c}}, c = {net['level']:.6g}, one set in the "
+                f"whole network's {dim}-dimensional space (not a product of per-subsystem sets); {kinds} of R through "
+                f"the origin of the other subsystems, added: **{net['slice_total']:.2f}**")
+    else:
+        summary = "Sum of certified measures" if label == "sum of measures" else "Total certified " + label.split()[-1]
+        head = f"{summary} (interconnected, final): **{rep['final_total_area']:.2f}**"
+    out.append(f"{head}; "
                f"wall time of the verification steps {rep['wall_s']:.1f} s (Step 0 to the last step, with any checks "
                "of other settings; loading the model and writing this report, the plots and the files come on top: "
                "the command line prints the whole); "
@@ -146,10 +171,14 @@ def render_markdown(rep: dict) -> str:
         wall = "–" if r.get("wall_s") is None else f"{r['wall_s']:.1f}"
         ok = {True: "yes", False: "no", None: ""}[r.get("ok", True)]
         name = r["step"] + (" (chosen)" if r.get("chosen") else "") + \
-            (f" (not used: {r['rejected']})" if r.get("rejected") else "")
+            (f" (not used: {r['rejected']})" if r.get("rejected") else "") + \
+            (f" (V = Σ S_i + Σ U_e <= c = {r['network_level']:.4g}; no per-subsystem region)"
+             if r.get("network_level") is not None else "")
         out.append(f"| {name} | {ok} | {scale} | {area} | {wall} | {lv} |")
-    out += ["", _caption(rep, names), ""]
-    out += _final_table(rep, names)
+    out += ["", _caption(rep, names) + (" The network form's row has no area or per-subsystem levels: its "
+                                         "certified set is one sublevel set of V in the whole network's space "
+                                         "(next section)." if net else ""), ""]
+    out += _network_section(rep, names) if net else _final_table(rep, names)
     if rep.get("truth_estimates"):
         out += [""] + _truth_table(rep, names)
     if rep.get("simulation"):
@@ -171,10 +200,47 @@ def _result_headline(rep: dict) -> str:
     if rep["result"] != "certified" and rep.get("reason"):
         line += f": {rep['reason']}"
     elif rep["result"] == "certified" and rep.get("negligible"):
+        what = ("the slice {x_i : V(x_i, 0) <= c} of the network set, every other subsystem at its origin"
+                if rep.get("network_form") else "the certified measure of {x in box : V_i(x) <= level_i}")
         line += (f", but **negligible**: {negligible_text(rep['negligible'])} of the domain's measure (below "
-                 f"{NEGLIGIBLE_SHARE:.0%}; the certified measure of {{x in box : V_i(x) <= level_i}} over the "
-                 "measure of the subsystem's box)")
+                 f"{NEGLIGIBLE_SHARE:.0%}; {what} over the measure of the subsystem's box)")
+    if rep["result"] == "certified" and rep.get("network_form"):
+        line += " (network form)"
     return line
+
+
+def _network_section(rep: dict, names: list[str]) -> list[str]:
+    """The network form (report/network_sets.py's figures): what is claimed, with which level, box
+    and storages, and how R looks in each subsystem's own space."""
+    net = rep["network_form"]
+    out = ["## Network certificate", "",
+           f"Claim: {net['claim']}. V = Σ_i S_i(x_i) + Σ_e U_e(x_a, x_b), D = Π_i D_i.", "",
+           f"- level **c = {net['level']:.6g}** (exactly {net['level_exact']}), below every storage's smallest "
+           "value on its box's faces (" + ", ".join(f"{n} {v:.6g}" for n, v in net["face_minima"].items()) + ")",
+           f"- cross-term weight ε = {net['epsilon_cross']:.6g} ({net['epsilon_cross_exact']}); "
+           f"box D = {net['box_scale']} × the model's domain",
+           f"- {net['node_storages']} subsystem storages S_i and {net['edge_storages']} edge storages U_e; "
+           f"{net['pieces_proved']} local inequalities proved, each in one subsystem's or one edge's own variables"
+           + (f" ({net['pieces_zero']} more are identically zero)" if net["pieces_zero"] else "")
+           + (f"; {net['wall_s']:.1f} s" if net.get("wall_s") is not None else ""), "",
+           "Storages:", ""]
+    out += [f"- S_{n} = `{net['storages'][n]}`" for n in names if n in net["storages"]]
+    out += [f"- U_{e['a']},{e['b']} = `{e['storage']}`" for e in net["edge_storage_formulas"]]
+    out += ["", "The certified set is R itself, a set in the whole network's space. Each row below is its "
+            "slice through the origin of the other subsystems, {x_i in D_i : V(x_i, 0) <= c}: how R looks in "
+            "subsystem i's own space. Those slices are the \"certified\" measures of the tables here; a point "
+            "of a slice is certified only with every other subsystem at its origin.", "",
+            "| subsystem | dim | box D_i | slice measure | measure of | share of D_i |",
+            "|---|---|---|---|---|---|"]
+    for n in names:
+        sl = net["slices"][n]
+        box = " × ".join(f"{s} [{lo:g}, {hi:g}]" for s, (lo, hi) in net["boxes"][n].items())
+        share = "–" if sl["share"] is None else f"{sl['share']:.1%}"
+        out.append(f"| {n} | {sl['dimension']} | {box} | {sl['measure']:.2f} | {measure_name(sl['dimension'])} | "
+                   f"{share} |")
+    out.append(f"| **{rep['total_label']}** | | | {net['slice_total']:.2f} | | |")
+    out += ["", f"Slice measures: {net['slice_method']}."]
+    return out
 
 
 def _guidance_lines(g: dict) -> list[str]:
@@ -225,7 +291,8 @@ def _truth_table(rep: dict, names: list[str]) -> list[str]:
     out = ["## How far from the truth (**estimate**, by simulation, not certified)", ""]
     if te.get("error"):
         return out + [f"No estimate: {te['error']}."]
-    out += ["| subsystem | measure | certified | true isolated ROA (**estimate**) | certified / true | "
+    certified = "certified (slice of R)" if rep.get("network_form") else "certified"
+    out += [f"| subsystem | measure | {certified} | true isolated ROA (**estimate**) | certified / true | "
             "compositional limit (**estimate**) | certified / limit |", "|---|---|---|---|---|---|---|"]
     notes, grids = [], set()
     for n in names:
@@ -246,7 +313,10 @@ def _truth_table(rep: dict, names: list[str]) -> list[str]:
     out += ["", f"Estimates, not part of the certificate (grid nodes: {'; '.join(sorted(grids)) or '–'}; "
             f"{te['wall_s']:.1f} s). True isolated ROA: {te['method']}. Compositional limit (the largest "
             f"product set a certificate of this kind could reach, approximately): {te['limit_method']}. "
-            "A total is given only when every subsystem has an estimate."]
+            "A total is given only when every subsystem has an estimate."
+            + (" Network form: \"certified\" is each subsystem's slice of R through the origin of the others; "
+               "the compositional limit is that of product certificates, which the network form is not bound by."
+               if rep.get("network_form") else "")]
     if notes:
         out += [""] + [f"- {m}" for m in notes]
     return out
@@ -256,10 +326,19 @@ def _simulation_lines(sim: dict) -> list[str]:
     out = ["## Trajectories (**estimate**, by simulation, not certified)", ""]
     if sim.get("error"):
         return out + [f"No simulation: {sim['error']}."]
-    out.append(f"- from the certified set: **{sim['inside_converged']}/{sim['inside']}** converged (every one must)")
-    out.append(f"- from just outside it ({{V_i <= {sim['outside_factor']:g} level_i}} with at least one subsystem outside "
-               f"its set): **{sim['outside_converged']}/{sim['outside']}** converged: the larger the share, "
-               "the more the certificate leaves unclaimed")
+    if sim.get("form") == "network":  # one set of the whole network's space, and its rim within D
+        out.append(f"- from the certified set R = {{x in D : V(x) <= c}} (draws in the whole network's space): "
+                   f"**{sim['inside_converged']}/{sim['inside']}** converged (every one must)")
+        out.append(f"- from just outside it ({sim['outside_rule']}): **{sim['outside_converged']}/{sim['outside']}** "
+                   "converged: the larger the share, the more the certificate leaves unclaimed")
+    else:
+        out.append(f"- from the certified set: **{sim['inside_converged']}/{sim['inside']}** converged "
+                   "(every one must)")
+        out.append(f"- from just outside it ({{V_i <= {sim['outside_factor']:g} level_i}} with at least one subsystem "
+                   f"outside its set): **{sim['outside_converged']}/{sim['outside']}** converged: the larger the "
+                   "share, the more the certificate leaves unclaimed")
+    if sim.get("note"):
+        out.append(f"- note: {sim['note']}")
     out += ["", f"Whole network integrated by RK4 to T = {sim['T']:g} (seed {sim['seed']}, {sim['wall_s']:.1f} s); "
             "`cvnlc simulate OUT -n N` runs more."]
     return out

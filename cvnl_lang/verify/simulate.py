@@ -1,7 +1,10 @@
 """`cvnlc simulate OUT`: integrate the whole network from random points of the certified set (all
 must converge) and from points of the boxes outside it (how conservative the certificate is).
 
-Everything is rebuilt from certificate.json alone (the model and the candidates are in it).
+Everything is rebuilt from certificate.json alone (the model and the candidates are in it). A
+network certificate (``"form": "network"``) certifies one set R = {x in D : V(x) <= c} of the whole
+network's space: its starting points are drawn from R and from {x in D : c < V <= 1.2 c}
+(report/network_sets.py), not subsystem by subsystem.
 Integration: batched classical RK4 in numpy; a trajectory converges if its state norm falls
 below ``tol`` by time T, diverges if it leaves a large ball.
 """
@@ -157,16 +160,49 @@ def integrate(field, X0, T=40.0, dt=0.01, tol=1e-2, blowup=1e3):
     return norms < tol, norms
 
 
+# the network form's "just outside": {x in D : c < V(x) <= NETWORK_OUTSIDE_FACTOR c}
+NETWORK_OUTSIDE_FACTOR = 1.2
+
+
+def is_network_form(cert: dict) -> bool:
+    return cert.get("form") == "network" and "network_certificate" in cert
+
+
+def sample_network_set(cert: dict, n: int, rng, inside: bool = True):
+    """The network form's starting points: draws from R = {x in D : V(x) <= c} (inside; EmptyRegion
+    when none is found) or from {x in D : c < V(x) <= 1.2 c} (outside; fewer when few are found)."""
+    from cvnl_lang.report.network_sets import network_set
+    ns = network_set(cert)
+    if not ns.level > 0:
+        raise EmptyRegion(f"the network certificate's level is {ns.data['level']}: no region to sample")
+    X = ns.draws(n, rng, inside=inside, outside_factor=NETWORK_OUTSIDE_FACTOR)
+    if inside and X.shape[0] == 0:
+        raise EmptyRegion("no point of the box D was found in the network set {V <= c}")
+    return X
+
+
+def outside_rule(cert: dict) -> str:
+    """Where the 'just outside' starting points come from, in words."""
+    if is_network_form(cert):
+        return f"c < V <= {NETWORK_OUTSIDE_FACTOR:g} c inside the box D"
+    return f"V_i <= {OUTSIDE_FACTOR:g} level_i with at least one subsystem outside its set"
+
+
 def simulate_certificate(cert: dict, n_inside: int = 1000, n_outside: int = 1000, seed: int = 0, T: float = 40.0):
     ir = SystemIR.from_json(cert["model"])
     _syms, field = network_field(ir)
     rng = np.random.default_rng(seed)
-    Xin = sample_region(ir, cert["region"], n_inside, rng, inside=True)
+    if is_network_form(cert):   # the certified set is R in the whole network's space, not a product
+        Xin = sample_network_set(cert, n_inside, rng, inside=True)
+        Xout = sample_network_set(cert, n_outside, rng, inside=False)
+    else:
+        Xin = sample_region(ir, cert["region"], n_inside, rng, inside=True)
+        Xout = sample_region(ir, cert["region"], n_outside, rng, inside=False)
     conv_in, _ = integrate(field, Xin, T=T)
-    Xout = sample_region(ir, cert["region"], n_outside, rng, inside=False)
     conv_out, _ = integrate(field, Xout, T=T) if Xout.shape[0] else (np.zeros(0, bool), None)
     out = {"inside": int(Xin.shape[0]), "inside_converged": int(conv_in.sum()),
-           "outside": int(Xout.shape[0]), "outside_converged": int(conv_out.sum()), "T": T, "seed": seed}
+           "outside": int(Xout.shape[0]), "outside_converged": int(conv_out.sum()), "T": T, "seed": seed,
+           "form": "network" if is_network_form(cert) else "product", "outside_rule": outside_rule(cert)}
     if Xin.shape[0] < n_inside:
         out["note"] = (f"only {Xin.shape[0]} of the {n_inside} starting points asked for were found in the "
                        "certified set (a set tiny against its box)")

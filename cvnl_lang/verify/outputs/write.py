@@ -1,9 +1,9 @@
 """Everything a finished verification writes under OUT, in one place:
 
-certificate.json (with the certified areas), report.md/json, plots/, ir.json, bounds.json and
-weights/<S>.npz (what `cvnlc emit-smt` and `cvnlc recheck` re-read), and smt/: one SMT-LIB file per
-decided answer and dialect with smt/manifest.json (``smt_files.py``). Every file is written
-atomically; the run itself (``verify.run.job``) writes nothing.
+certificate.json (with the certified areas, or the network form's set), report.md/json, plots/,
+ir.json, bounds.json and weights/<S>.npz (what `cvnlc emit-smt` and `cvnlc recheck` re-read), and
+smt/: one SMT-LIB file per decided answer and dialect with smt/manifest.json (``smt_files.py``).
+Every file is written atomically; the run itself (``verify.run.job``) writes nothing.
 """
 from __future__ import annotations
 
@@ -40,12 +40,19 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     simulation = None
     if estimates and outcome.result == "certified":
         simulation = _simulate(cert, SIMULATED_TRAJECTORIES)
+    # the network form's set R, read back from the certificate just built: the report and the plots
+    # show the set that `cvnlc simulate` and the checker read
+    network = None
+    if cert.get("form") == "network":
+        from cvnl_lang.report.network_sets import network_set
+        network = network_set(cert)
     # a refuted network has no region to compare with the truth: its estimates would only cost time
-    report = build_report(ctx, outcome, estimates=estimates and outcome.result != "refuted", simulation=simulation)
+    report = build_report(ctx, outcome, estimates=estimates and outcome.result != "refuted", simulation=simulation,
+                          network_set=network)
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all
-        plot_all(ctx, outcome, out_dir, truth_masks=report["_truth_masks"])
+        plot_all(ctx, outcome, out_dir, truth_masks=report["_truth_masks"], network_set=network)
     if run_files:
         _write_run_files(ir, cands, outcome, out_dir)
         _write_smt(certificate_entries(outcome), out_dir, say)

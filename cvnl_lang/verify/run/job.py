@@ -109,6 +109,11 @@ def result_line(outcome, total: float) -> str:
     elif outcome.result == "certified" and outcome.negligible:
         head += (f", but negligible: {negligible_text(outcome.negligible)} of the domain's measure "
                  f"(below {NEGLIGIBLE_SHARE:.0%})")
+    network = getattr(outcome, "network", None)
+    if outcome.result == "certified" and network is not None and network.ok:
+        # one set of the whole network's space: the number is its slices' total (report.md says so)
+        head = head.replace("certified", "certified (network form)", 1)
+        return f"{head}; level c = {float(network.level):.6g}, slice area total {total:.2f}"
     # the words other tools and the README quote ("result: certified; total certified area 12.40");
     # for subsystems of other dimensions the number is the sum of their measures (report.md says so)
     return f"{head}; total certified area {total:.2f}"
