@@ -217,3 +217,24 @@ def test_diffusive_oscillators_are_certified_the_same_way(tmp_path):
     assert cert["result"] == "certified" and cert["form"] == "network"
     report = check_certificate(cert, str(out))
     assert report.ok, report.failure
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("form, result", [("network", "certified"), ("paper", "unknown")])
+def test_the_verify_block_chooses_the_form(tmp_path, form, result):
+    text = STRONG3.replace("level_search = uniform", f"level_search = uniform\n    certificate = {form}")
+    run, cert, _ = _verify(tmp_path, text, f"strong3_{form}")
+    assert cert["result"] == result
+    assert (cert.get("form") == "network") == (form == "network")
+    if form == "network":     # asked for: Step 1 is not run at all
+        assert not [s for s in cert["steps"] if s["name"] == "local"]
+
+
+def test_a_one_way_coupling_says_why_the_network_form_does_not_apply(tmp_path):
+    """A coupling without its mirror has no shared potential: the form asked for is unknown, and
+    the reason names the coupling (not a setting that could not help)."""
+    text = DUFFING4.replace("coupling D[j] <- D[i]: der v += 0.5 * (source.x - target.x)", "") \
+                   .replace("verify { steps", "verify { certificate = network; steps")
+    run, cert, _ = _verify(tmp_path, text, "oneway")
+    assert cert["result"] == "unknown"
+    assert "no mirror coupling" in cert["reason"] and "D1" in cert["reason"]

@@ -14,10 +14,14 @@ from cvnl_lang.semantics.expressions import EvalError, Scope, resolve_lvalue, _s
 SOLVERS = ("builtin", "dreal", "z3", "cvc5")
 LEVEL_SEARCH = ("uniform", "per_subsystem", "both")
 LOCAL_GAINS = ("paper", "weighted", "both")   # Step 1's gain bounds (verify/run/engine.py)
+# which certificate: the paper's product form, the network form (verify/steps/network.py), or the
+# paper's with the network form where its Step 1 fails
+CERTIFICATE_FORMS = ("auto", "paper", "network")
 REACH_KINDS = ("quadratic", "neural", "polynomial", "sos", "weights")
 OPTION_KEYS = {  # key -> reader; all land in StrategyIR.options
     "timeout": "number", "max_iterations": "int", "level_search": "name", "tolerance": "number",
     "scale_step": "number", "jobs": "int", "solver_options": "block", "local_gains": "local_gains",
+    "certificate": "certificate",
 }
 KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value", "levels": "any",
         **{k: ("block" if v == "block" else "value") for k, v in OPTION_KEYS.items()}}
@@ -86,7 +90,8 @@ def lower_verify(spec: nodes.Verify | None, scope: Scope, ir_subsystems: list[st
             _int_or_text(S.number(e, scope, positive=True)) if kind == "number" else
             S.integer(e, scope, minimum=1) if kind == "int" else
             S.name(e, scope, LEVEL_SEARCH) if kind == "name" else
-            S.name(e, scope, LOCAL_GAINS) if kind == "local_gains" else S.generic(e, scope)))
+            S.name(e, scope, LOCAL_GAINS) if kind == "local_gains" else
+            S.name(e, scope, CERTIFICATE_FORMS) if kind == "certificate" else S.generic(e, scope)))
         if val is not None:
             options[key] = val
     if "levels" in es:

@@ -89,6 +89,13 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
                        reason=notes[-1])
 
     region = {n: {"candidate": "quadratic", "level": None} for n in names}
+    form = st.options.get("certificate", "auto")
+    if form == "network":   # asked for: the network form alone
+        network = _network_form(ctx, timings, notes)
+        if network.ok:
+            return _network_outcome(ctx, iso, steps, network, timings, notes, t_all)
+        return Outcome("unknown", {}, iso, steps, ledger, time.perf_counter() - t_all, timings, notes, context=ctx,
+                       reason=notes[-1], network=network)
     progress.current().phase("Step 1: local stability of the network")
     local = engine.step1(ctx, iso["quadratic"], previous.get("local"))
     steps.append(local)
@@ -101,7 +108,7 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
         timings["linearisation"] = diagnosis.wall_s
         notes += diagnosis.notes
         advice = None
-        if diagnosis.result != "refuted":
+        if diagnosis.result != "refuted" and form == "auto":
             network = _network_form(ctx, timings, notes)
             if network.ok:
                 return _network_outcome(ctx, iso, steps, network, timings, notes, t_all)
@@ -191,7 +198,8 @@ def _network_form(ctx, timings: dict, notes: list):
 def _network_outcome(ctx, iso, steps, network, timings, notes, t_all) -> Outcome:
     notes.append(f"network certificate: V = sum of {len(network.structure.nodes)} subsystem and "
                  f"{len(network.structure.edges)} edge storages, level {float(network.level):.6g} "
-                 "(the paper's Step 1 comparison failed; this form uses the couplings' shared potentials)")
+                 + ("(asked for in the verify block)" if ctx.ir.strategy.options.get("certificate") == "network" else
+                    "(the paper's Step 1 comparison failed; this form uses the couplings' shared potentials)"))
     outcome = Outcome("certified", {}, iso, steps, ctx.ledger, time.perf_counter() - t_all, timings, notes,
                       context=ctx, network=network)
     outcome.negligible = region_rules.network_negligible(ctx.ir, network)
