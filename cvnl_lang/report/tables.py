@@ -183,6 +183,9 @@ def render_markdown(rep: dict) -> str:
         out += [""] + _truth_table(rep, names)
     if rep.get("simulation"):
         out += [""] + _simulation_lines(rep["simulation"])
+    if rep.get("faults"):
+        from cvnl_lang.report.cct import fault_lines
+        out += [""] + fault_lines(rep["faults"])
     if rep.get("guidance"):
         out += [""] + _guidance_lines(rep["guidance"])
     if rep.get("plot_notes"):

@@ -86,7 +86,8 @@ def lower_module(model, bag: DiagnosticBag) -> ir.SystemIR:
         strategy = ir.StrategyIR()
     _raise(bag)
 
-    check_origin(built.subsystems, built.couplings, bag, built.eq_spans)
+    if strategy.options.get("system") != "fault_on":   # a fault moves the equilibrium: that is its point
+        check_origin(built.subsystems, built.couplings, bag, built.eq_spans)
     _raise(bag)
     return ir.SystemIR(net.name, tuple(built.subsystems), tuple(built.couplings), tuple(lyapunov), strategy,
                        source=str(root.path))

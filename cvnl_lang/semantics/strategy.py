@@ -17,13 +17,16 @@ LOCAL_GAINS = ("paper", "weighted", "both")   # Step 1's gain bounds (verify/run
 # which certificate: the paper's product form, the network form (verify/steps/network.py), or the
 # paper's with the network form where its Step 1 fails
 CERTIFICATE_FORMS = ("auto", "paper", "network")
+# a fault-on model (`system = fault_on`) is the dynamics while a fault lasts: its origin (the
+# operating point) need not be an equilibrium, and it is only read as a post-fault model's `faults`
+SYSTEM_ROLES = ("normal", "fault_on")
 REACH_KINDS = ("quadratic", "neural", "polynomial", "sos", "weights")
 OPTION_KEYS = {  # key -> reader; all land in StrategyIR.options
     "timeout": "number", "max_iterations": "int", "level_search": "name", "tolerance": "number",
     "scale_step": "number", "jobs": "int", "solver_options": "block", "local_gains": "local_gains",
-    "certificate": "certificate",
+    "certificate": "certificate", "system": "system",
 }
-KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value", "levels": "any",
+KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value", "levels": "any", "faults": "value",
         **{k: ("block" if v == "block" else "value") for k, v in OPTION_KEYS.items()}}
 
 
@@ -91,11 +94,16 @@ def lower_verify(spec: nodes.Verify | None, scope: Scope, ir_subsystems: list[st
             S.integer(e, scope, minimum=1) if kind == "int" else
             S.name(e, scope, LEVEL_SEARCH) if kind == "name" else
             S.name(e, scope, LOCAL_GAINS) if kind == "local_gains" else
-            S.name(e, scope, CERTIFICATE_FORMS) if kind == "certificate" else S.generic(e, scope)))
+            S.name(e, scope, CERTIFICATE_FORMS) if kind == "certificate" else
+            S.name(e, scope, SYSTEM_ROLES) if kind == "system" else S.generic(e, scope)))
         if val is not None:
             options[key] = val
     if "levels" in es:
         levels = attempt(lambda: _levels(es["levels"], scope, ir_subsystems, kinds_for, model_dir))
+    if "faults" in es:
+        faults = attempt(lambda: _faults(es["faults"], scope, model_dir))
+        if faults is not None:
+            options["faults"] = faults
     step_names = [s for s, _ in steps] if "steps" in es else default_steps(ir_subsystems, kinds_for)
     if "steps" in es:
         check_prerequisites(steps, kinds_for, levels is not None, scope)
@@ -150,6 +158,49 @@ def check_prerequisites(steps, kinds_for: dict[str, set[str]], fixed_levels: boo
             scope.error("E304", f"step {step} needs the local step before it (its levels start from there)", span,
                         hint="steps = [local, ...], or fix the levels with `levels = \"LEVELS.json\"`")
         seen.append(step)
+
+
+# ---------------------------------------------------------------- faults
+class _Named:
+    """One file name of the `faults` string, with the string's place for diagnostics."""
+    def __init__(self, text: str, span):
+        self.text, self.span = text, span
+
+
+def _faults(e, scope: Scope, model_dir: Path) -> list[dict]:
+    """`faults = "F.net, G.net"`: fault-on models of this (post-fault) network, each a .net file
+    beside it with `verify { system = fault_on }`. Their IRs are kept in the options (without
+    source spans), so ir.json and the certificate hold everything the CCT bounds rest on; the
+    subsystems and states are compared with this model's when it is run (verify/steps/fault.py)."""
+    from cvnl_lang.diagnostics import ModelError
+    v = e.value
+    if not isinstance(v, nodes.String) or not v.text.replace(",", " ").split():
+        raise scope.error("E308", '`faults` names fault-on model files in one string, e.g. '
+                          '"case_fault_bus16.net, case_fault_bus21.net"', v.span)
+    out, names = [], set()
+    for text in v.text.replace(",", " ").split():
+        item = _Named(text, v.span)
+        path = model_dir / item.text
+        if not path.is_file():
+            raise scope.error("E308", f"no fault-on model {item.text}", item.span)
+        from cvnl_lang.semantics import load_model
+        try:
+            fault_ir = load_model(path)
+        except ModelError as err:
+            first = err.diagnostics[0] if err.diagnostics else None
+            raise scope.error("E308", f"the fault-on model {item.text} has errors"
+                              + (f": {first.code} {first.message}" if first else ""), item.span) from None
+        if fault_ir.strategy.options.get("system") != "fault_on":
+            raise scope.error("E308", f"{item.text} is not a fault-on model", item.span,
+                              hint="a fault-on model says `verify { system = fault_on }`")
+        if fault_ir.strategy.options.get("faults"):
+            raise scope.error("E308", f"the fault-on model {item.text} lists faults of its own", item.span)
+        name = Path(item.text).stem
+        if name in names:
+            raise scope.error("E308", f"the fault {name} is listed twice", item.span)
+        names.add(name)
+        out.append({"name": name, "file": item.text, "model": fault_ir.to_json(with_spans=False)})
+    return out
 
 
 # ---------------------------------------------------------------- levels

@@ -50,7 +50,7 @@ def _vanishes(e: sp.Expr) -> bool:
 
 class NetworkArgument:
     def __init__(self, cert: dict, model: Model, answers: Answers):
-        self.m, self.answers = model, answers
+        self.cert, self.m, self.answers = cert, model, answers
         self.data = cert.get("network_certificate")
         _need(isinstance(self.data, dict), "network", "the certificate has no network_certificate")
         self.conclusions: list[str] = []
@@ -224,12 +224,14 @@ class NetworkArgument:
         lowest = min(self.face_minimum(n, S[n], boxes[n]) for n in self.m.names)
         _need(level < lowest, "network level", f"the level {level} is not below the storages' certified minimum "
               f"{lowest} on their boxes' faces")
+        from .fault import check_faults
+        fault_lines = check_faults(self.cert, self, S, edges, boxes, level)
         self.conclusions += [
             f"network split: {len(edges)} edges cover every coupling; V' = sum of {len(self.m.names)} node and "
             f"{len(edges)} edge terms",
             f"network pieces: {len(pieces)} local inequalities re-derived and matched to their answers",
             f"network level: {float(level):.6g} < {float(lowest):.6g}, the storages' least value on their boxes' faces",
-            "region: every trajectory from {x in D : V(x) <= level} converges to the origin"]
+            "region: every trajectory from {x in D : V(x) <= level} converges to the origin", *fault_lines]
         return self.conclusions
 
 

@@ -122,7 +122,7 @@ def rested_entries(outcome) -> list:
             used += det.get("target_entries", []) + det["chain"].entries
     network = getattr(outcome, "network", None)
     if network is not None and network.ok:   # the network form rests on its own answers alone
-        used = list(network.entries)
+        used = list(network.entries) + [e for fb in getattr(outcome, "faults", []) if fb.ok for e in fb.entries]
     seen, out = set(), []
     for e in used:
         if id(e) not in seen:
@@ -162,6 +162,9 @@ def build_certificate(ir, candidates, outcome, *, areas: dict | None = None) -> 
     if network is not None and network.ok:
         from cvnl_lang.verify.outputs.network_json import network_json
         form = {"form": "network", "network_certificate": network_json(network)}
+        if getattr(outcome, "faults", None):
+            from cvnl_lang.verify.outputs.network_json import faults_json
+            form["faults"] = faults_json(outcome.faults)
     return {"cvnl_certificate": CERT_VERSION, "compiler_version": __version__, "network": ir.network,
             "result": outcome.result, **form, "region": region, "isolated": isolated, "candidates": candidate_data,
             "steps": [step_json(s) for s in outcome.steps],

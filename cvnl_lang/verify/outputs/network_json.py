@@ -33,3 +33,23 @@ def network_json(result) -> dict:
         "face_minima": {n: _f(v) for n, v in result.face_minima.items()},
         "wall_s": round(result.wall_s, 3),
     }
+
+
+def faults_json(bounds) -> list[dict]:
+    """certificate.json's ``faults``: per fault-on model, the certified CCT bound
+    t* = Σ_k (v_k - v_{k-1}) / M_k, the levels v_k and the sums M_k of its pieces' sups (the answers
+    ``fault.<name>.v<k>.*``); the fault starts at the origin (the operating point)."""
+    out = []
+    for fb in bounds:
+        d = {"name": fb.name, "file": fb.file, "ok": fb.ok, "x_pre": "origin",
+             "pieces": [e.id for e in fb.entries]}
+        if fb.ok:
+            d["sup_total"] = _f(fb.sup_total)
+            d["levels"] = [_f(v) for v in fb.levels]
+            d["sups"] = [_f(m) for m in fb.sups]
+            d["cct_bound_s"] = None if fb.cct_bound is None else _f(fb.cct_bound)
+            d["cct_bound_s_float"] = None if fb.cct_bound is None else float(fb.cct_bound)
+        else:
+            d["failures"] = fb.failures
+        out.append(d)
+    return out

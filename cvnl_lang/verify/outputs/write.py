@@ -49,6 +49,9 @@ def write_run(run, out_dir: Path, *, plots: bool = True, estimates: bool = True,
     # a refuted network has no region to compare with the truth: its estimates would only cost time
     report = build_report(ctx, outcome, estimates=estimates and outcome.result != "refuted", simulation=simulation,
                           network_set=network)
+    if getattr(outcome, "faults", None):   # certified CCT bounds beside simulated CCTs (an estimate)
+        from cvnl_lang.report.cct import fault_rows
+        report["faults"] = fault_rows(ir, outcome)
     write_report(out_dir, report)
     if plots:
         from cvnl_lang.report.plots import plot_all

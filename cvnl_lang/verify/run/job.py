@@ -54,6 +54,11 @@ def verify_model(model_path, out_dir, *, weights=None, search=None, solver=None,
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ir = ir if ir is not None else load_ir(model_path)
+    if ir.strategy.options.get("system") == "fault_on":
+        from cvnl_lang.diagnostics import Diagnostic, ModelError
+        raise ModelError([Diagnostic("E309", f"{ir.network} is a fault-on model: it is not verified on its own",
+                                     ir.strategy.span, hint="list it in the post-fault model's "
+                                     "`verify { faults = [...] }`")])
     der = derive(ir)
     cands = build_candidates(ir, der, weights, out_dir, require_neural=any(
         s == "reach(neural)" for s in ir.strategy.steps))

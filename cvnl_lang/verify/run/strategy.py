@@ -27,6 +27,7 @@ class Outcome:
     negligible: dict = field(default_factory=dict)   # subsystem -> share of its domain (run/region.py)
     guidance: object = None             # run/guidance.Guidance: what held a step back, checked suggestions
     network: object = None              # steps/network.NetworkResult: the network certificate, when it was tried
+    faults: list = field(default_factory=list)   # steps/fault.FaultBound per fault-on model (CCT bounds)
 
 
 def candidate_kinds(steps: tuple[str, ...]) -> list[str]:
@@ -177,6 +178,9 @@ def run_strategy(ir, der, candidates: dict, verifier, *, search: str = "both", t
                     region[n] = {"candidate": kind, "level": k_final.levels[n], "step": k_final.name}
             else:
                 k_final.detail["chosen"] = False
+    if st.options.get("faults"):
+        notes.append("critical clearing times: not bounded (the bounds rest on the network form's V, and the "
+                     "paper's product form certified this network)")
     outcome = Outcome("certified", region, iso, steps, ledger, 0.0, timings, notes, context=ctx)
     _judge_region(outcome, local, q_final is None, [uni, best], cache_dir)
     outcome.wall_s = time.perf_counter() - t_all
@@ -202,6 +206,15 @@ def _network_outcome(ctx, iso, steps, network, timings, notes, t_all) -> Outcome
                     "(the paper's Step 1 comparison failed; this form uses the couplings' shared potentials)"))
     outcome = Outcome("certified", {}, iso, steps, ctx.ledger, time.perf_counter() - t_all, timings, notes,
                       context=ctx, network=network)
+    faults = ctx.ir.strategy.options.get("faults") or []
+    if faults:
+        from cvnl_lang.verify.steps.fault import cct_bounds
+        t = time.perf_counter()
+        outcome.faults = cct_bounds(ctx, network, faults)
+        timings["faults"] = time.perf_counter() - t
+        for fb in outcome.faults:
+            outcome.notes += fb.failures
+        outcome.wall_s = time.perf_counter() - t_all
     outcome.negligible = region_rules.network_negligible(ctx.ir, network)
     if outcome.negligible:
         outcome.notes.append(f"negligible region: {region_rules.negligible_text(outcome.negligible)} of the domain's "

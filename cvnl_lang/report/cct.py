@@ -1,0 +1,83 @@
+"""Simulated critical clearing times, beside the certified bounds (an estimate, never a proof).
+
+From the operating point the fault-on system runs for a clearing time t_c; then the post-fault
+system takes over. The simulated CCT is the first t_c on a grid after which the post-fault
+trajectory no longer converges (plain RK4, as `cvnlc simulate`). All clearing times are tried at
+once: the fault-on trajectory is integrated once, and the post-fault system from every grid point
+of it as one batch.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+FAULT_DT = 1e-3        # s: the fault-on step and the clearing-time grid
+HORIZON_S = 3.0        # the longest clearing time tried
+POST_T = 40.0
+
+
+def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S) -> dict:
+    from cvnl_lang.verify.simulate import integrate, network_field
+    t0 = time.perf_counter()
+    _, post = network_field(post_ir)
+    _, during = network_field(fault_ir)
+    steps = int(round(horizon_s / FAULT_DT))
+    x = np.zeros((1, sum(len(s.states) for s in post_ir.subsystems)))
+    states = [x[0].copy()]
+    for _ in range(steps):
+        k1 = during(x)
+        k2 = during(x + 0.5 * FAULT_DT * k1)
+        k3 = during(x + 0.5 * FAULT_DT * k2)
+        k4 = during(x + FAULT_DT * k3)
+        x = x + FAULT_DT / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if not np.all(np.isfinite(x)) or np.abs(x).max() > 1e3:
+            break
+        states.append(x[0].copy())
+    X = np.array(states)
+    converged, _ = integrate(post, X, T=POST_T)
+    lost = np.flatnonzero(~converged)
+    cct = None if lost.size == 0 else float(lost[0] * FAULT_DT)
+    return {"cct_simulated_s": cct, "grid_s": FAULT_DT, "horizon_s": horizon_s,
+            "note": None if cct is not None else f"every clearing time up to {horizon_s:g} s converged",
+            "wall_s": time.perf_counter() - t0}
+
+
+def fault_rows(run_ir, outcome) -> list[dict]:
+    """report.json's ``faults``: per fault, the certified bound, the simulated CCT and their ratio."""
+    from cvnl_lang.compiler.ir import SystemIR
+    faults = {f["name"]: f for f in run_ir.strategy.options.get("faults") or []}
+    rows = []
+    for fb in getattr(outcome, "faults", []):
+        row = {"name": fb.name, "file": fb.file, "certified": fb.ok,
+               "cct_bound_s": None if fb.cct_bound is None else float(fb.cct_bound),
+               "sup_total": None if fb.sup_total is None else float(fb.sup_total), "failures": fb.failures}
+        if fb.name in faults:
+            sim = simulated_cct(run_ir, SystemIR.from_json(faults[fb.name]["model"]))
+            row.update(sim)
+            if row["cct_bound_s"] is not None and sim["cct_simulated_s"]:
+                row["ratio"] = row["cct_bound_s"] / sim["cct_simulated_s"]
+        rows.append(row)
+    return rows
+
+
+def fault_lines(rows: list[dict]) -> list[str]:
+    out = ["## Critical clearing times", "",
+           "| fault | certified bound (s) | simulated CCT (s, **estimate**) | bound / simulated |", "|---|---|---|---|"]
+    for r in rows:
+        if not r["certified"]:
+            bound = "not certified: " + "; ".join(r["failures"][:2])
+        elif r["cct_bound_s"] is None:
+            bound = "unbounded (V does not grow during the fault)"
+        else:
+            bound = f"{r['cct_bound_s']:.4f}"
+        sim = r.get("cct_simulated_s")
+        sim_text = f"{sim:.3f}" if sim is not None else (f"> {r['horizon_s']:g}" if "horizon_s" in r else "–")
+        ratio = f"{r['ratio']:.2f}" if r.get("ratio") is not None else "–"
+        out.append(f"| {r['name']} | {bound} | {sim_text} | {ratio} |")
+    out += ["", "Certified bound: t* = c / M, M the sum of the certified sups of V' along the fault-on system over "
+            "the local pieces (each subsystem, each pair), from the operating point (V = 0): a fault cleared before "
+            "t* leaves the state in the certified set R. Simulated CCT: the first clearing time on a "
+            f"{FAULT_DT * 1000:g} ms grid after which a plain RK4 simulation of the post-fault system no longer "
+            "converges (an estimate, not a proof)."]
+    return out
