@@ -189,35 +189,4 @@ def test_training_says_when_each_job_starts_and_how_many_are_done_running_waitin
     assert re.search(r"training: 1/3 jobs done, 1 running, 1 waiting; epochs 4/12, ETA ~\d", lines[3]), lines
 
 
-@pytest.mark.slow
-def test_cvnlc_run_with_rounds_has_a_header_per_round_and_the_result_line_once_at_the_end(tmp_path, capsys,
-                                                                                        monkeypatch):
-    from train_helpers import TINY, toy2_neural
-
-    from cvnl_lang.cli import main
-    monkeypatch.setenv(progress.INTERVAL_ENV, "5")
-    model = tmp_path / "model"
-    model.mkdir()
-    (model / "ir.json").write_text(toy2_neural({**TINY, "coupling_rounds": 2}).dumps())
-    out = tmp_path / "out"
-    rc = main(["run", str(model), "-o", str(out), "--jobs", "1", "--no-plots", "--no-estimates"])
-    captured = capsys.readouterr()
-    assert rc in (0, 2), captured.err
-    summary = json.loads((out / "rounds" / "summary.json").read_text())
-    rounds = [r["round"] for r in summary["rounds"]]
-    assert rounds[0] == 0 and len(rounds) >= 2, summary
-    err = captured.err
-    # a header for every round, in order, then the final outputs' (written from the best round's run)
-    sections = re.findall(r"══ (round \d+ of 2|final)", err)
-    assert sections == [f"round {k} of 2" for k in rounds] + ["final"], err
-    for k in rounds:   # each round's result as a round's line, in its round's section
-        line = re.search(rf"round {k}: (certified|unknown|refuted), area \d+\.\d\d", err)
-        assert line and err.index(f"══ round {k} of 2") < line.start(), err
-    assert err.count("── Step 0") == len(rounds)   # the final outputs verify nothing again
-    # the line that reads like the end of the job is printed once, at its end
-    result_lines = [ln for ln in captured.out.splitlines() if ln.startswith("result: ")]
-    assert len(result_lines) == 1 and captured.out.rstrip().splitlines()[-1].startswith("result: "), captured.out
-    final_round = summary["final"]
-    cert = json.loads((out / "certificate.json").read_text())
-    assert result_lines[0].startswith(f"result: {cert['result']}")
-    assert f"final: round {final_round}'s certificate, report and plots, from its own verification" in err
+# the header-per-round checks of `cvnlc run` share test_rounds_reuse.py's run (one 2-round run)

@@ -109,6 +109,8 @@ def test_cvnlc_run_with_rounds_verifies_each_round_once_and_no_more(tmp_path, ca
         calls.append(kwargs.get("estimates"))
         return verify_model(*args, **kwargs)
     monkeypatch.setattr(job, "verify_model", counted)
+    from cvnl_lang import progress
+    monkeypatch.setenv(progress.INTERVAL_ENV, "5")
     model = tmp_path / "model"
     model.mkdir()
     (model / "ir.json").write_text(toy2_neural({**TINY, "coupling_rounds": 2}).dumps())
@@ -122,6 +124,7 @@ def test_cvnlc_run_with_rounds_verifies_each_round_once_and_no_more(tmp_path, ca
     assert len(calls) == len(rounds) and not any(calls), calls
     assert captured.err.count("── Step 0") == len(rounds)
     assert re.search(rf"══ final: round {summary['final']}'s certificate", captured.err)
+    _progress_is_told_round_by_round(captured, summary, rounds)
     cert = json.loads((out / "certificate.json").read_text())
     own = json.loads((out / "rounds" / str(summary["final"]) / "certificate.json").read_text())
     assert _claim(cert) == _claim(own)
@@ -138,3 +141,19 @@ def test_cvnlc_run_with_rounds_verifies_each_round_once_and_no_more(tmp_path, ca
     if cert["result"] == "certified":
         checked = check_run(str(out), jobs=2)
         assert checked.ok, checked.failure
+
+
+def _progress_is_told_round_by_round(captured, summary, rounds):
+    """(The same run as above: one `cvnlc run` with two rounds serves both tests' assertions.) A header
+    for every round, in order, then the final outputs'; each round's result as a round's line in its
+    section; the line that reads like the end of the job printed once, at its end."""
+    err = captured.err
+    assert rounds[0] == 0 and len(rounds) >= 2, summary
+    sections = re.findall(r"══ (round \d+ of 2|final)", err)
+    assert sections == [f"round {k} of 2" for k in rounds] + ["final"], err
+    for k in rounds:
+        line = re.search(rf"round {k}: (certified|unknown|refuted), area \d+\.\d\d", err)
+        assert line and err.index(f"══ round {k} of 2") < line.start(), err
+    result_lines = [ln for ln in captured.out.splitlines() if ln.startswith("result: ")]
+    assert len(result_lines) == 1 and captured.out.rstrip().splitlines()[-1].startswith("result: "), captured.out
+    assert f"final: round {summary['final']}'s certificate, report and plots, from its own verification" in err
