@@ -58,7 +58,8 @@ def run(args) -> int:
     from cvnl_lang.semantics import check_model
 
     system, diagnostics = check_model(args.file)
-    if system is not None:
+    # a fault-on model's origin is no equilibrium (that is its point): it is never linearised
+    if system is not None and system.strategy.options.get("system") != "fault_on":
         diagnostics = diagnostics + linearisation_diagnostics(system)
     errors = [d for d in diagnostics if d.severity == "error"]
     if args.json:

@@ -75,9 +75,10 @@ def fault_lines(rows: list[dict]) -> list[str]:
         sim_text = f"{sim:.3f}" if sim is not None else (f"> {r['horizon_s']:g}" if "horizon_s" in r else "–")
         ratio = f"{r['ratio']:.2f}" if r.get("ratio") is not None else "–"
         out.append(f"| {r['name']} | {bound} | {sim_text} | {ratio} |")
-    out += ["", "Certified bound: t* = c / M, M the sum of the certified sups of V' along the fault-on system over "
-            "the local pieces (each subsystem, each pair), from the operating point (V = 0): a fault cleared before "
-            "t* leaves the state in the certified set R. Simulated CCT: the first clearing time on a "
+    out += ["", "Certified bound: t* = Σ_k (v_k − v_{k−1}) / M_k from the operating point (V = 0) up to the level c, "
+            "M_k the sum of the certified sups of V' along the fault-on system over the local pieces (each subsystem, "
+            "each pair) where their storages are at most v_k: a fault cleared before t* leaves the state in the "
+            "certified set R. Simulated CCT: the first clearing time on a "
             f"{FAULT_DT * 1000:g} ms grid after which a plain RK4 simulation of the post-fault system no longer "
             "converges (an estimate, not a proof)."]
     return out

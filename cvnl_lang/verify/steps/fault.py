@@ -39,8 +39,8 @@ from cvnl_lang.verify.contract import Answer
 
 LEVELS = 6    # K: the bands of the comparison bound (each costs one sup per piece)
 # the sups' gap: each M_k is a sum of certified upper bounds, so a looser gap only lowers t* a little
-# (a 1e-3 gap on pieces of size ~1), and the constrained 4-variable pair sups cost a tenth as much
-SUP_TOL = 1e-3
+# (pieces are of size 1-100), and the constrained 4-variable pair sups cost a fraction as much
+SUP_TOL = 1e-2
 
 
 def band_id(piece_id: str, name: str, k: int) -> str:
