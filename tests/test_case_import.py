@@ -146,7 +146,7 @@ def test_case39_writes_the_model_and_three_fault_on_models_whose_origins_are_rig
                      "ieee39_keep.net", "ieee39_keep_fault_bus16.net"]
     text = (case39 / "ieee39.net").read_text()
     assert "`cvnlc generate power --case case39 -o " in text and "infinite bus (bus 39)" in text
-    assert "# faults: ieee39_fault_bus16.net ieee39_fault_bus21.net ieee39_fault_bus4.net" in text
+    assert 'faults = "ieee39_fault_bus16.net, ieee39_fault_bus21.net, ieee39_fault_bus4.net"' in text
     system, symbols, f = _vector_field(case39 / "ieee39.net")
     assert [s.name for s in system.subsystems] == [f"G{b}" for b in range(30, 39)]   # bus 39 is the reference
     at_origin = {s: 0 for s in symbols}
