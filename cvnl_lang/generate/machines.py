@@ -24,7 +24,9 @@ class MachineTable:
 IEEE39 = MachineTable(
     source=("M. A. Pai, Energy Function Analysis for Power System Stability (Kluwer, 1989), data of the "
             "10-machine New England system, after T. Athay, R. Podmore, S. Virmani, 'A practical method for the "
-            "direct analysis of transient stability', IEEE Trans. PAS-98(2), 1979; H in s and x'_d in pu on 100 MVA"),
+            "direct analysis of transient stability', IEEE Trans. PAS-98(2), 1979; H in s and x'_d in pu on 100 MVA "
+            "(machines 1, 2, 4, 5, 7 and 10 agree with OpenIPSL's NewEngland39 machine records, PESTR18, after "
+            "conversion from their machine bases to 100 MVA)"),
     constants={39: ("500.0", "0.006"), 31: ("30.3", "0.0697"), 32: ("35.8", "0.0531"), 33: ("28.6", "0.0436"),
                34: ("26.0", "0.132"), 35: ("34.8", "0.05"), 36: ("26.4", "0.049"), 37: ("24.3", "0.057"),
                38: ("34.5", "0.057"), 30: ("42.0", "0.031")},

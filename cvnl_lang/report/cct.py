@@ -2,9 +2,10 @@
 
 From the operating point the fault-on system runs for a clearing time t_c; then the post-fault
 system takes over. The simulated CCT is the first t_c on a grid after which the post-fault
-trajectory no longer converges (plain RK4, as `cvnlc simulate`). All clearing times are tried at
-once: the fault-on trajectory is integrated once, and the post-fault system from every grid point
-of it as one batch.
+trajectory no longer converges (plain RK4, as `cvnlc simulate`). The fault-on trajectory is
+integrated once; the post-fault system runs from every 20th of its grid points as one batch, then
+from each point of the window before the first that fails (it assumes, as every CCT does, that a
+later clearing is no better than an earlier one).
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import numpy as np
 FAULT_DT = 1e-3        # s: the fault-on step and the clearing-time grid
 HORIZON_S = 3.0        # the longest clearing time tried
 POST_T = 40.0
+COARSE = 20            # clearing times per coarse step (20 ms)
 
 
 def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S) -> dict:
@@ -35,9 +37,18 @@ def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S) -> dict:
             break
         states.append(x[0].copy())
     X = np.array(states)
-    converged, _ = integrate(post, X, T=POST_T)
+    # coarse, then fine: the post-fault system from every COARSE-th clearing time, then from each one in
+    # the window before the first coarse failure (a 20th of the trajectories for the same 1 ms answer)
+    coarse = np.arange(0, len(X), COARSE)
+    converged, _ = integrate(post, X[coarse], T=POST_T)
     lost = np.flatnonzero(~converged)
-    cct = None if lost.size == 0 else float(lost[0] * FAULT_DT)
+    if lost.size == 0:
+        cct = None
+    else:
+        hi = coarse[lost[0]]
+        window = np.arange(max(0, hi - COARSE + 1), hi + 1)
+        fine, _ = integrate(post, X[window], T=POST_T)
+        cct = float(window[np.flatnonzero(~fine)[0]] * FAULT_DT)
     return {"cct_simulated_s": cct, "grid_s": FAULT_DT, "horizon_s": horizon_s,
             "note": None if cct is not None else f"every clearing time up to {horizon_s:g} s converged",
             "wall_s": time.perf_counter() - t0}

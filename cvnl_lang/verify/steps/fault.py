@@ -25,10 +25,12 @@ the post-fault network is the pre-fault one).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 
+import numpy as np
 import sympy as sp
 
 from cvnl_lang import progress
@@ -38,8 +40,9 @@ from cvnl_lang.compiler.passes.queries import query
 from cvnl_lang.verify.contract import Answer
 
 LEVELS = 6    # K: the bands of the comparison bound (each costs one sup per piece)
-# the sups' gap: each M_k is a sum of certified upper bounds, so a looser gap only lowers t* a little
-# (pieces are of size 1-100), and the constrained 4-variable pair sups cost a fraction as much
+# the sups' gap, relative to each piece's size on its box (a grid estimate): each M_k is a sum of
+# certified upper bounds, so a 1% gap lowers t* by at most about 1%, and a pair's constrained
+# 4-variable sup needs a fraction of the leaves an absolute 1e-2 gap took (ieee9: 60-80 thousand)
 SUP_TOL = 1e-2
 
 
@@ -157,7 +160,7 @@ def cct_bound(ctx, network, fault: dict) -> FaultBound:
     with ctx.ledger.recording() as rec:
         with progress.current().activity(f"fault {name}: {len(obs)} local sups of V' along the fault-on system "
                                          f"({len(levels)} levels)"):
-            sups = ctx.ledger.sup_many(obs, tol=SUP_TOL)
+            sups = _sup_each(ctx, obs)
     res.entries = rec.entries
     totals = [constant] * len(levels)
     for ob, e in zip(obs, sups):
@@ -171,6 +174,30 @@ def cct_bound(ctx, network, fault: dict) -> FaultBound:
     res.ok, res.levels, res.sups, res.sup_total = True, levels, totals, totals[-1]
     res.cct_bound = comparison_time(levels, totals)
     return res
+
+
+def _size(ob) -> float:
+    """max |goal| on a grid of the obligation's set (an estimate that sets the gap, never a bound)."""
+    from cvnl_lang.verify.steps.network import _grid, _values
+    X = _grid(ob.variables, ob.box, 4096)
+    keep = np.ones(X.shape[0], dtype=bool)
+    for c in ob.region:   # the piece's own set: where its storages are at most the band's level
+        keep &= _values(c.expr, ob.variables, X) <= float(c.hi)
+    vals = np.abs(_values(ob.goal, ob.variables, X))
+    return float(np.max(vals[keep])) if keep.any() else float(np.max(vals))
+
+
+def _sup_each(ctx, obs) -> list:
+    """The sups, each to its own relative gap (pieces of one size decided together)."""
+    tols = [SUP_TOL * max(1.0, _size(ob)) for ob in obs]
+    out: list = [None] * len(obs)
+    groups: dict = {}
+    for k, t in enumerate(tols):   # one batch per power of two of the gap: the ledger takes one tol a call
+        groups.setdefault(2.0 ** math.floor(math.log2(t)), []).append(k)
+    for tol, ks in groups.items():
+        for k, e in zip(ks, ctx.ledger.sup_many([obs[k] for k in ks], tol=tol)):
+            out[k] = e
+    return out
 
 
 def comparison_time(levels: list[Fraction], sups: list[Fraction]) -> Fraction | None:
