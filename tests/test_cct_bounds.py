@@ -15,53 +15,15 @@ import pytest
 from cvnl_lang.cli import main
 from cvnl_lang.verify.check import check_certificate
 
-from test_network_certificate import STRONG3
-
-FAULT_G1 = """
-network strong3_fault_g1 {
-  subsystem G1 {
-    state delta in [-1.5, 1.5]
-    state omega in [-3, 3]
-    der delta = omega
-    der omega = -0.4 * omega + 3
-  }
-  subsystem G2 {
-    state delta in [-1.5, 1.5]
-    state omega in [-3, 3]
-    der delta = omega
-    der omega = -0.4 * omega - (0.95 / 1.5) * sin(delta)
-  }
-  subsystem G3 {
-    state delta in [-1.5, 1.5]
-    state omega in [-3, 3]
-    der delta = omega
-    der omega = -0.5 * omega - 1.05 * sin(delta)
-  }
-  coupling G2 <- G3: der omega += (0.6 / 1.5) * sin(source.delta - target.delta)
-  coupling G3 <- G2: der omega += 0.6 * sin(source.delta - target.delta)
-  verify { system = fault_on }
-}
-"""
+from network_models import _write
 
 
-def _write(tmp_path, fault_text=FAULT_G1):
-    (tmp_path / "strong3_fault_g1.net").write_text(fault_text)
-    model = tmp_path / "strong3.net"
-    model.write_text(STRONG3.replace("level_search = uniform",
-                                     'level_search = uniform\n    faults = "strong3_fault_g1.net"'))
-    return model
+@pytest.fixture
+def faulted(strong3_run):
+    return strong3_run
 
 
-@pytest.fixture(scope="module")
-def faulted(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("cct")
-    model = _write(tmp)
-    out = tmp / "out"
-    assert main(["verify", str(model), "-o", str(out), "--no-estimates", "--no-plots"]) == 0
-    return json.loads((out / "certificate.json").read_text()), json.loads((out / "report.json").read_text()), out
-
-
-@pytest.mark.slow   # about 25 s: the network certificate, 36 constrained sups, 3000 simulated clearing times
+@pytest.mark.slow   # the shared run (conftest.strong3_run): the network certificate, its CCT bound
 def test_the_bound_is_certified_below_the_simulated_cct_and_rechecks(faulted):
     cert, rep, out = faulted
     (fault,) = cert["faults"]
@@ -70,7 +32,9 @@ def test_the_bound_is_certified_below_the_simulated_cct_and_rechecks(faulted):
     assert 0 < bound and row["cct_simulated_s"] is not None
     assert float(bound) <= row["cct_simulated_s"]            # simulation: an independent estimate
     assert row["ratio"] == pytest.approx(float(bound) / row["cct_simulated_s"])
-    report = check_certificate(cert, str(out))
+    # the argument here; the same certificate's leaves are re-checked with arb in
+    # test_network_certificate.py::test_paper_form_fails_and_the_network_form_certifies
+    report = check_certificate(cert, str(out), leaves=False)
     assert report.ok, report.failure
     assert any("fault strong3_fault_g1" in c for c in report.conclusions)
 

@@ -141,7 +141,9 @@ def test_check_in_a_fresh_process_is_fast_and_imports_no_sympy_or_torch():
     check = ("import sys; from cvnl_lang.cli import main; rc = main(['check', sys.argv[1]]); "
              "print(rc, 'sympy' in sys.modules, 'torch' in sys.modules)")
     for ex in EXAMPLES:
-        for code, sympy_expected, cpu_limit in ((front_end, "False", 1.0), (check, "True", 2.0)):
+        # a fault-on model is never linearised (its origin is no equilibrium): its check needs no sympy
+        linearised = "True" if "system = fault_on" not in ex.read_text() else "False"
+        for code, sympy_expected, cpu_limit in ((front_end, "False", 1.0), (check, linearised, 2.0)):
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
             t0 = time.perf_counter()
             r = subprocess.run([sys.executable, "-c", code, str(ex)], capture_output=True, text=True, cwd=ROOT)

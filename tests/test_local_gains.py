@@ -106,9 +106,12 @@ def test_pendulum_ring_is_certified_only_with_the_new_step1(tmp_path):
     assert rc == 0 and _local(cert_identity)["gain_form"] == "weighted"
     # the network's choice of P certifies a larger region than Q = I
     assert sum(r["area"] for r in cert["region"].values()) > 1.5 * sum(r["area"] for r in cert_identity["region"].values())
-    rc, _cert, _ = _run(tmp_path, with_identity.replace("verify { steps", "verify { local_gains = paper; steps"),
-                        "p4_paper")
+    paper_gains = with_identity.replace("verify { steps", "verify { local_gains = paper; certificate = paper; steps")
+    rc, _cert, _ = _run(tmp_path, paper_gains, "p4_paper")
     assert rc == 2   # what cvnl certified before: nothing
+    # with the paper's gains alone Step 1 fails, and the network form (the default's fallback) certifies it
+    rc, cert_network, _ = _run(tmp_path, paper_gains.replace("certificate = paper; ", ""), "p4_network")
+    assert rc == 0 and cert_network.get("form") == "network"
 
 
 @pytest.mark.slow

@@ -18,29 +18,7 @@ import sympy as sp
 
 from cvnl_lang.verify.check import check_certificate
 
-STRONG3 = """
-import power
-import couplings
-
-network strong3 {
-  param m = [2, 1.5, 1]
-  param d = [0.8, 0.6, 0.5]
-  param k = [1, 0.95, 1.05]
-  param K = [[0, 0.5, 0.4], [0.5, 0, 0.6], [0.4, 0.6, 0]]
-
-  for i in 1..3: subsystem G[i] = SwingMachine(m = m[i], d = d[i], k = k[i])
-  for (i, j) in nonzeros(K) {
-    coupling G[i] <- G[j] = Sinusoidal(k = K[i][j] / m[i], into = omega, angle = delta)
-  }
-
-  lyapunov quadratic { Q = identity }
-  verify {
-    solver = builtin
-    steps = [local, reach(quadratic)]
-    level_search = uniform
-  }
-}
-"""
+from network_models import STRONG3  # noqa: E402
 
 # x'' = -a x - b x^3 - c x' + k (x_prev - x) + k (x_next - x): springs (0.5 each, two per node) as
 # strong as the oscillators' own stiffness a; written with inline equations (no template needed)
@@ -80,9 +58,10 @@ def _verify(tmp_path, text: str, name: str):
     return run, cert, out
 
 
-@pytest.fixture(scope="module")
-def strong3(tmp_path_factory):
-    return _verify(tmp_path_factory.mktemp("strong3"), STRONG3, "strong3")
+@pytest.fixture
+def strong3(strong3_run):
+    cert, _, out = strong3_run
+    return None, cert, out
 
 
 def test_energy_structure_is_found_from_the_couplings():
