@@ -35,6 +35,7 @@ def test_atan_model_compiles(tmp_path):
     assert '"atan"' in (tmp_path / "ir.json").read_text()
 
 
+@pytest.mark.slow   # 3.5-4.5 s: a whole verification; the fast subset keeps under 90 s
 def test_atan_model_is_certified_and_rechecks(atan_run):
     rc, out = atan_run
     assert rc == 0

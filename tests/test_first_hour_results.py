@@ -53,6 +53,7 @@ def test_a_region_must_contain_the_local_set():
 
 
 # ------------------------------------------------------------------ negligible, tiny and vacuous runs
+@pytest.mark.slow   # 3.5-4.5 s: a whole verification; the fast subset keeps under 90 s
 def test_a_negligible_region_is_said_so_and_simulates(tmp_path, capsys):
     out = tmp_path / "tiny"
     rc, cert, text = _verify(DATA / "tiny_roa.net", out, capsys)

@@ -137,6 +137,7 @@ def test_every_subsystem_is_plotted(shapes_run):
             assert (out / "plots" / f"{stem}.{ext}").stat().st_size > 1000
 
 
+@pytest.mark.slow   # 3.5-4.5 s: a whole verification; the fast subset keeps under 90 s
 def test_toy2_planar_area_is_unchanged(tmp_path):
     rep = _verify(ROOT / "examples" / "toy" / "toy2.net", tmp_path / "out")
     cert = json.loads((tmp_path / "out" / "certificate.json").read_text())

@@ -93,6 +93,7 @@ def _without_timings(x):
     return x
 
 
+@pytest.mark.slow   # 3.5-4.5 s: a whole verification; the fast subset keeps under 90 s
 def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path):
     out = tmp_path / "with"
     assert main(["verify", str(TOY2), "-o", str(out)]) == 0
@@ -123,6 +124,7 @@ def test_verify_toy2_reports_estimates_outside_the_certificate(tmp_path):
         _without_timings({k: v for k, v in rep_b.items() if k != "truth_estimates"})
 
 
+@pytest.mark.slow   # 3.5-4.5 s: a whole verification; the fast subset keeps under 90 s
 def test_the_report_simulates_from_inside_and_from_just_outside_the_certified_set(tmp_path, capsys):
     """What `cvnlc simulate` reports, in the report too (toy2: a 2-D and a 1-D subsystem)."""
     out = tmp_path / "toy"
