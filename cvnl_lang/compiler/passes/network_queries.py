@@ -50,15 +50,17 @@ def gershgorin_rows(h: sp.Expr, variables, scale: dict) -> list[sp.Expr]:
 
 
 def tight(id_: str, variables, box: dict, h: sp.Expr, radii: dict, scale: dict, tau: Fraction,
-          meta: dict) -> list[Obligation]:
+          meta: dict, rows: list | None = None) -> list[Obligation]:
     """The proofs of "h < 0 on box away from 0" (τ > 0) or "h <= 0" (τ = 0) described above:
-    ``<id>.band`` and ``<id>.row<k>``."""
+    ``<id>.band`` and ``<id>.row<k>``; ``rows``: ``gershgorin_rows(h, variables, scale)`` when the
+    caller has them already."""
     variables = tuple(variables)
+    rows = rows if rows is not None else gershgorin_rows(h, variables, scale)
     band = query(f"{id_}.band", KIND, variables, box, [Constraint(ellipsoid(variables, radii), Fraction(1), None)],
                  h, {}, meta={**meta, "part": "band"})
     inner = {v: (-radii[v], radii[v]) for v in variables}
     rows = [_prove(query(f"{id_}.row{k}", KIND, variables, inner, [], row, {}, meta={**meta, "part": f"row{k}"}),
-                   -tau) for k, row in enumerate(gershgorin_rows(h, variables, scale))]
+                   -tau) for k, row in enumerate(rows)]
     return [_prove(band, -tau)] + rows
 
 

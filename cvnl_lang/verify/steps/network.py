@@ -183,10 +183,9 @@ def core_scaling(piece: Piece) -> dict:
     return out
 
 
-def core_radii(piece: Piece, scale: dict) -> dict | None:
+def core_radii(piece: Piece, scale: dict, rows: list) -> dict | None:
     """The core box's half-widths: the largest of a few shrinking tries on which every scaled
-    Gershgorin row is negative on a grid (None when none is)."""
-    rows = NQ.gershgorin_rows(piece.h, piece.variables, scale)
+    Gershgorin row (``rows``) is negative on a grid (None when none is)."""
     reach = {v: min(-piece.box[v][0], piece.box[v][1]) for v in piece.variables}
     share = CORE_FRACTION
     for _ in range(6):
@@ -213,7 +212,7 @@ def choose_eps(structure, terms: Terms) -> Fraction | None:
 
     def ok(eps: float) -> bool:
         return all(np.linalg.eigvalsh(A + eps * B)[0] > 0 for A, B in mats)
-    lo, hi = 0.0, 4.0
+    hi = 4.0
     if ok(hi):
         return Fraction(4)
     probe = 1e-3
@@ -267,12 +266,13 @@ def obligations_of(piece: Piece):
     if piece.zero:
         return []
     scale = core_scaling(piece)
-    radii = core_radii(piece, scale)
+    rows = NQ.gershgorin_rows(piece.h, piece.variables, scale)
+    radii = core_radii(piece, scale, rows)
     if radii is None:
         return None
     piece.core = {"radii": radii, "scale": scale}
     return NQ.tight(piece.id, piece.variables, piece.box, piece.h, radii, scale, TAU if piece.strict else Fraction(0),
-                    piece.meta)
+                    piece.meta, rows=rows)
 
 
 @dataclass
