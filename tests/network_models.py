@@ -1,5 +1,6 @@
 """The strong three-machine grid of the network-certificate tests, with a fault at G1's terminal, and
-one verification of it that tests/test_network_certificate.py and tests/test_cct_bounds.py share
+one verification of it (both CCT arguments: `cct_bound = both`) that tests/test_network_certificate.py
+and tests/test_cct_bounds.py share
 (conftest.py's session fixture ``strong3_run``): the network form, its CCT bound, one run."""
 from __future__ import annotations
 
@@ -60,7 +61,8 @@ def _write(tmp_path, fault_text=FAULT_G1):
     (tmp_path / "strong3_fault_g1.net").write_text(fault_text)
     model = tmp_path / "strong3.net"
     model.write_text(STRONG3.replace("level_search = uniform",
-                                     'level_search = uniform\n    faults = "strong3_fault_g1.net"'))
+                                     'level_search = uniform\n    faults = "strong3_fault_g1.net"\n'
+                                     '    cct_bound = both'))
     return model
 
 

@@ -62,7 +62,11 @@ def fault_rows(run_ir, outcome) -> list[dict]:
     for fb in getattr(outcome, "faults", []):
         row = {"name": fb.name, "file": fb.file, "certified": fb.ok,
                "cct_bound_s": None if fb.cct_bound is None else float(fb.cct_bound),
-               "sup_total": None if fb.sup_total is None else float(fb.sup_total), "failures": fb.failures}
+               "sup_total": None if fb.sup_total is None else float(fb.sup_total), "failures": fb.failures,
+               "method": fb.method or None,
+               "comparison_bound_s": None if fb.comparison is None else float(fb.comparison),
+               "enclosure_bound_s": None if fb.enclosure is None or not fb.enclosure.ok
+               else float(fb.enclosure.t_bound)}
         if fb.name in faults:
             sim = simulated_cct(run_ir, SystemIR.from_json(faults[fb.name]["model"]))
             row.update(sim)
@@ -74,7 +78,8 @@ def fault_rows(run_ir, outcome) -> list[dict]:
 
 def fault_lines(rows: list[dict]) -> list[str]:
     out = ["## Critical clearing times", "",
-           "| fault | certified bound (s) | simulated CCT (s, **estimate**) | bound / simulated |", "|---|---|---|---|"]
+           "| fault | certified bound (s) | by | simulated CCT (s, **estimate**) | bound / simulated |",
+           "|---|---|---|---|---|"]
     for r in rows:
         if not r["certified"]:
             bound = "not certified: " + "; ".join(r["failures"][:2])
@@ -85,11 +90,17 @@ def fault_lines(rows: list[dict]) -> list[str]:
         sim = r.get("cct_simulated_s")
         sim_text = f"{sim:.3f}" if sim is not None else (f"> {r['horizon_s']:g}" if "horizon_s" in r else "–")
         ratio = f"{r['ratio']:.2f}" if r.get("ratio") is not None else "–"
-        out.append(f"| {r['name']} | {bound} | {sim_text} | {ratio} |")
-    out += ["", "Certified bound: t* = Σ_k (v_k − v_{k−1}) / M_k from the operating point (V = 0) up to the level c, "
-            "M_k the sum of the certified sups of V' along the fault-on system over the local pieces (each subsystem, "
-            "each pair) where their storages are at most v_k: a fault cleared before t* leaves the state in the "
-            "certified set R. Simulated CCT: the first clearing time on a "
+        by = {"enclosure": "validated enclosure", "comparison": "comparison"}.get(r.get("method") or "", "–")
+        out.append(f"| {r['name']} | {bound} | {by} | {sim_text} | {ratio} |")
+    out += ["", "Certified bounds (a fault from the operating point cleared before the bound leaves the state in "
+            "the certified set R). Validated enclosure: boxes that provably hold the fault-on trajectory, step by step "
+            "around a float RK4 proposal (the error bound from the proposal's defect and the logarithmic norm of the "
+            "fault-on Jacobian in a Lyapunov norm, all in arb balls); the bound is the start of the first step whose "
+            "box may leave R. Comparison: t* = Σ_k (v_k − v_{k−1}) / m_k up to the level c, where on {V <= v_k} "
+            "V' along the fault-on system is at most μ_k V + C_k, C_k the sum of the certified sups over the local "
+            "pieces of the piece minus μ_k times the storage it carries, m_k that rate at the band's midpoint "
+            "(`verify { cct_bound = enclosure | comparison | both }`; default enclosure). Simulated CCT: the first "
+            "clearing time on a "
             f"{FAULT_DT * 1000:g} ms grid after which a plain RK4 simulation of the post-fault system no longer "
             "converges (an estimate, not a proof)."]
     return out

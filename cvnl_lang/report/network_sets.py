@@ -159,9 +159,19 @@ def network_figures(ns: NetworkSet) -> dict:
             "storages": {n: short_formula(e) for n, e in ns.node_exprs.items()},
             "edge_storage_formulas": [{"a": a, "b": b, "storage": short_formula(e)} for a, b, e in ns.edge_exprs],
             "face_minima": {n: float(Fraction(v)) for n, v in data.get("face_minima", {}).items()},
+            "level_limit": _level_limit(data.get("face_bounds") or []),
             "slices": slices, "slice_total": sum(s["measure"] for s in slices.values()),
             "slice_method": f"cell midpoints of a grid of D_i ({SLICE_GRID} x {SLICE_GRID} points for a 2-D "
                             "subsystem, about as many in other dimensions)"}
+
+
+def _level_limit(bounds: list) -> dict | None:
+    """The face whose bound sets the level: its own storage's share and each neighbour's."""
+    if not bounds:
+        return None
+    least = min(bounds, key=lambda b: Fraction(b["total"]))
+    return {"subsystem": least["subsystem"], "face": least["face"], "total": float(Fraction(least["total"])),
+            "own": float(Fraction(least["own"])), "via": {j: float(Fraction(v)) for j, v in least["via"].items()}}
 
 
 def network_set(cert: dict) -> NetworkSet:

@@ -212,14 +212,31 @@ def _result_headline(rep: dict) -> str:
     return line
 
 
+def _limit_text(limit: dict | None, box_scale: str) -> str:
+    """What sets the level: the least face bound, split into the subsystem's own storage and what its
+    neighbours' edges and storages add there, and what could move it."""
+    if not limit:
+        return ""
+    state = limit["face"].split(".")[0]
+    hint = (f"D is the model's whole domain: a wider domain of {limit['subsystem']}.{state} may raise it"
+            if box_scale == "1" else
+            f"D is {box_scale} of the domain, the largest tried box scale on which every local inequality held "
+            "on its grid estimate; a wider domain would not help")
+    via = sorted(limit["via"].items(), key=lambda kv: -kv[1])
+    parts = f"{limit['own']:.4g} from S_{limit['subsystem']} itself" + (
+        " + " + " + ".join(f"{v:.4g} via {j}" for j, v in via[:4]) + (" + …" if len(via) > 4 else "") if via else "")
+    return f"; the level is set by {limit['subsystem']}'s face {limit['face']}: {parts} ({hint})"
+
+
 def _network_section(rep: dict, names: list[str]) -> list[str]:
     """The network form (report/network_sets.py's figures): what is claimed, with which level, box
     and storages, and how R looks in each subsystem's own space."""
     net = rep["network_form"]
     out = ["## Network certificate", "",
            f"Claim: {net['claim']}. V = Σ_i S_i(x_i) + Σ_e U_e(x_a, x_b), D = Π_i D_i.", "",
-           f"- level **c = {net['level']:.6g}** (exactly {net['level_exact']}), below every storage's smallest "
-           "value on its box's faces (" + ", ".join(f"{n} {v:.6g}" for n, v in net["face_minima"].items()) + ")",
+           f"- level **c = {net['level']:.6g}** (exactly {net['level_exact']}), below V's certified lower bound on "
+           "every face of D (least per subsystem: " + ", ".join(f"{n} {v:.6g}" for n, v in net["face_minima"].items())
+           + ")" + _limit_text(net.get("level_limit"), str(net.get("box_scale"))),
            f"- cross-term weight ε = {net['epsilon_cross']:.6g} ({net['epsilon_cross_exact']}); "
            f"box D = {net['box_scale']} × the model's domain",
            f"- {net['node_storages']} subsystem storages S_i and {net['edge_storages']} edge storages U_e; "

@@ -20,11 +20,14 @@ CERTIFICATE_FORMS = ("auto", "paper", "network")
 # a fault-on model (`system = fault_on`) is the dynamics while a fault lasts: its origin (the
 # operating point) need not be an equilibrium, and it is only read as a post-fault model's `faults`
 SYSTEM_ROLES = ("normal", "fault_on")
+# how a fault's critical clearing time is bounded (verify/steps/fault.py): a validated enclosure of
+# its trajectory, the comparison bound of V' along it, or the larger of both
+CCT_METHODS = ("enclosure", "comparison", "both")
 REACH_KINDS = ("quadratic", "neural", "polynomial", "sos", "weights")
 OPTION_KEYS = {  # key -> reader; all land in StrategyIR.options
     "timeout": "number", "max_iterations": "int", "level_search": "name", "tolerance": "number",
     "scale_step": "number", "jobs": "int", "solver_options": "block", "local_gains": "local_gains",
-    "certificate": "certificate", "system": "system",
+    "certificate": "certificate", "system": "system", "cct_bound": "cct_bound",
 }
 KEYS = {"solver": "value", "margin": "value", "delta": "value", "steps": "value", "levels": "any", "faults": "value",
         **{k: ("block" if v == "block" else "value") for k, v in OPTION_KEYS.items()}}
@@ -95,7 +98,8 @@ def lower_verify(spec: nodes.Verify | None, scope: Scope, ir_subsystems: list[st
             S.name(e, scope, LEVEL_SEARCH) if kind == "name" else
             S.name(e, scope, LOCAL_GAINS) if kind == "local_gains" else
             S.name(e, scope, CERTIFICATE_FORMS) if kind == "certificate" else
-            S.name(e, scope, SYSTEM_ROLES) if kind == "system" else S.generic(e, scope)))
+            S.name(e, scope, SYSTEM_ROLES) if kind == "system" else
+            S.name(e, scope, CCT_METHODS) if kind == "cct_bound" else S.generic(e, scope)))
         if val is not None:
             options[key] = val
     if "levels" in es:

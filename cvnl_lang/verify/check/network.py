@@ -12,13 +12,14 @@ that an answer decided, whose leaves are then re-checked with arb):
            E_e = ∇S_a · G_ab + ∇S_b · G_ba + ∇_a U_e · f_a + ∇_b U_e · f_b;
   (node)   -S_i < 0 and N_i < 0 on D_i \\ {0};
   (edge)   -U_e <= 0 and E_e <= 0 on D_a × D_b;
-  (level)  0 < c < min S_i over every face of D_i.
+  (level)  0 < c < a lower bound of V on every face F of D_i: min_F S_i plus, for neighbours j
+           whose terms are answered, min over F × D_j of U_e + S_j (each term of V is >= 0).
 Each "h < 0 on the box off 0" (or "h <= 0") rests on h(0) = 0, ∇h(0) = 0 (exact) and two kinds of
 answers: h <= -τ on the box outside an ellipsoid Σ (y_k / r_k)² < 1, and every Gershgorin row of
 D H(y) D at most -τ on the box prod [-r_k, r_k] (so H(y) <= -τ D⁻² there, and by Taylor's formula
 h(y) <= -(τ/2) Σ y_k² / d_k² in the ellipsoid). An edge piece may be stated in z = q_a - q_b when
 h(q_a = z + q_b) is free of everything but z; its box must hold z's range over D_a × D_b.
-Then V >= S_i > c on the boundary of D, so R is closed inside D's interior and positively invariant
+Then V > c on the boundary of D, so R is closed inside D's interior and positively invariant
 (V' <= 0), and V' < 0 on R \\ {0}: every trajectory from R converges to the origin.
 """
 from __future__ import annotations
@@ -194,20 +195,39 @@ class NetworkArgument:
                                                                  "goal": sp.expand(row), "bound": bound})
             _need(entry.get("answer") == "PROVED", step, f"{id_}.row{k} is {entry.get('answer')}, not PROVED")
 
-    def face_minimum(self, n: str, S: sp.Expr, box: dict) -> Fraction:
+    def _face_query(self, id_: str, goal: sp.Expr, variables: list, box: dict, optional: bool):
+        expected = {"variables": variables, "domain": {u: box[u] for u in variables}, "projections": None,
+                    "region": [], "goal": goal, "bound": None}
+        if optional:
+            return self.answers.find_optional(id_, expected, "network level")
+        return self.answers.find("network level", id_, expected)
+
+    def face_minimum(self, n: str, S: dict, edges: list, boxes: dict) -> Fraction:
+        """The least certified lower bound of V over the faces of D_n: on each face, S_n's minimum
+        plus, for each neighbour j whose term the certificate answers, the minimum of U_e + S_j
+        (every term of V is >= 0 by the pieces, so each one left out only lowers the bound)."""
         low = None
         sub = self.m.subsystems[n]
+        box = boxes[n]
+        nbrs = [(b if a == n else a, U) for a, b, U, _ in edges if n in (a, b)]
         for v in sub.symbols:
             for side, end in (("lo", box[v][0]), ("hi", box[v][1])):
+                state = str(v).split(".", 1)[1]
                 rest = [u for u in sub.symbols if u != v]
-                id_ = f"network.face.{n}.{str(v).split('.', 1)[1]}.{side}"
-                goal = sp.expand(-S.subs(v, _rat(end)))
-                entry, _ = self.answers.find("network level", id_, {"variables": rest, "domain": {u: box[u] for u in rest},
-                                                                    "projections": None, "region": [], "goal": goal,
-                                                                    "bound": None})
+                id_ = f"network.face.{n}.{state}.{side}"
+                entry, _ = self._face_query(id_, sp.expand(-S[n].subs(v, _rat(end))), rest, box, False)
                 bound = self.answers.sup(entry, "network level")
                 _need(bound is not None, "network level", f"{id_}: a face is never empty")
-                low = -bound if low is None else min(low, -bound)
+                total = -bound
+                for j, U in nbrs:
+                    goal = sp.expand(-(U + S[j]).subs(v, _rat(end)))
+                    variables = sorted(goal.free_symbols, key=str)
+                    found = self._face_query(f"{id_}.via.{j}", goal, variables, {**box, **boxes[j]}, True)
+                    if found is not None:
+                        via = self.answers.sup(found[0], "network level")
+                        _need(via is not None, "network level", f"{id_}.via.{j}: a face is never empty")
+                        total += max(Fraction(0), -via)
+                low = total if low is None else min(low, total)
         return low
 
     # ------------------------------------------------------------ the argument
@@ -221,7 +241,7 @@ class NetworkArgument:
         pieces = self.pieces(S, edges, boxes)
         for id_, h, strict, box, _ in pieces:
             self.check_piece(id_, h, strict, box, tau)
-        lowest = min(self.face_minimum(n, S[n], boxes[n]) for n in self.m.names)
+        lowest = min(self.face_minimum(n, S, edges, boxes) for n in self.m.names)
         _need(level < lowest, "network level", f"the level {level} is not below the storages' certified minimum "
               f"{lowest} on their boxes' faces")
         from .fault import check_faults
@@ -230,7 +250,7 @@ class NetworkArgument:
             f"network split: {len(edges)} edges cover every coupling; V' = sum of {len(self.m.names)} node and "
             f"{len(edges)} edge terms",
             f"network pieces: {len(pieces)} local inequalities re-derived and matched to their answers",
-            f"network level: {float(level):.6g} < {float(lowest):.6g}, the storages' least value on their boxes' faces",
+            f"network level: {float(level):.6g} < {float(lowest):.6g}, V's least certified bound on the boxes' faces",
             "region: every trajectory from {x in D : V(x) <= level} converges to the origin", *fault_lines]
         return self.conclusions
 

@@ -31,22 +31,37 @@ def network_json(result) -> dict:
                         "scale": {str(v): _f(r) for v, r in p.core["scale"].items()}}}
                    for p in att.pieces],
         "face_minima": {n: _f(v) for n, v in result.face_minima.items()},
+        "face_bounds": [{"subsystem": fb.node, "face": f"{fb.state}.{fb.side}", "own": _f(fb.own),
+                         "via": {j: _f(v) for j, v in fb.via.items()}, "total": _f(fb.total)}
+                        for fb in result.face_bounds],
         "wall_s": round(result.wall_s, 3),
     }
 
 
 def faults_json(bounds) -> list[dict]:
-    """certificate.json's ``faults``: per fault-on model, the certified CCT bound
-    t* = Σ_k (v_k - v_{k-1}) / M_k, the levels v_k and the sums M_k of its pieces' sups (the answers
-    ``fault.<name>.v<k>.*``); the fault starts at the origin (the operating point)."""
+    """certificate.json's ``faults``: per fault-on model, the certified CCT bound and the argument
+    that gave it: ``enclosure`` (the proposal's points, step and norm, which the checker validates
+    again) and/or the comparison bound t* = Σ_k (v_k - v_{k-1}) / m_k (its levels v_k, multipliers
+    and sums M_k of its pieces' sups, the answers ``fault.<name>.v<k>.*``); the fault starts at the
+    origin (the operating point)."""
+    from cvnl_lang.verify.bnb_format import encode_array
     out = []
     for fb in bounds:
         d = {"name": fb.name, "file": fb.file, "ok": fb.ok, "x_pre": "origin",
              "pieces": [e.id for e in fb.entries]}
         if fb.ok:
-            d["sup_total"] = _f(fb.sup_total)
-            d["levels"] = [_f(v) for v in fb.levels]
-            d["sups"] = [_f(m) for m in fb.sups]
+            d["method"] = fb.method
+            if fb.compared:
+                d["sup_total"] = _f(fb.sup_total)
+                d["levels"] = [_f(v) for v in fb.levels]
+                d["sups"] = [_f(m) for m in fb.sups]
+                d["multipliers"] = [_f(m) for m in fb.multipliers]
+                d["comparison_bound_s"] = None if fb.comparison is None else _f(fb.comparison)
+            enc = fb.enclosure
+            if enc is not None and enc.ok:
+                d["enclosure"] = {"step_s": _f(enc.h), "norm": enc.T, "points": encode_array(enc.points),
+                                  "bound_s": _f(enc.t_bound), "stop": enc.stop, "error_max": enc.error_max,
+                                  "wall_s": round(enc.wall_s, 3)}
             d["cct_bound_s"] = None if fb.cct_bound is None else _f(fb.cct_bound)
             d["cct_bound_s_float"] = None if fb.cct_bound is None else float(fb.cct_bound)
         else:

@@ -22,6 +22,17 @@ bound of the critical clearing time (a level with M(v_k) <= 0 is never crossed: 
 needed). The levels are c (k/K)²: near the operating point V' grows like sqrt(V), and these levels
 follow it. The fault starts at the operating point, x_pre = 0, V = 0 (a fault that clears itself:
 the post-fault network is the pre-fault one).
+
+The plain sum of sups lets every piece sit at its worst point at once, though on {V <= v} the
+storages share v. A multiplier mu >= 0 takes that into account: each S_i and each U_e is carried by
+exactly one piece (node i carries S_i, the pair of edge e carries U_e), the carried storages s_p sum
+to V, so on {V <= v}
+
+    V' = mu V + Σ_p (h_p - mu s_p) <= mu v + Σ_p sup (h_p - mu s_p) = M(v)
+
+(for a velocity term a v_i under M_i v_i² / 2 <= v this is Cauchy–Schwarz's sqrt(2 v Σ a_i² / M_i)
+instead of Σ |a_i| sqrt(2 v / M_i)). mu_k is chosen per level on grid estimates; mu = 0 is the plain
+sum.
 """
 from __future__ import annotations
 
@@ -63,10 +74,15 @@ class FaultBound:
     sup_total: Fraction | None = None      # M(c): the sups' sum on the whole set
     cct_bound: Fraction | None = None      # None with ok: V does not grow during the fault (no finite bound)
     levels: list = field(default_factory=list)     # v_1 .. v_K
+    multipliers: list = field(default_factory=list)   # mu_1 .. mu_K (M_k = mu_k v_k + the sups at mu_k)
     sups: list = field(default_factory=list)       # M(v_1) .. M(v_K)
     entries: list = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     wall_s: float = 0.0
+    compared: bool = False                 # the comparison bound was computed (levels, sups, multipliers)
+    comparison: Fraction | None = None     # its t* (None with compared and ok: V does not grow)
+    enclosure: object = None               # fault_enclosure.EnclosureBound, when computed
+    method: str = ""                       # which argument gave cct_bound
 
     @property
     def unbounded(self) -> bool:
@@ -112,7 +128,7 @@ def pieces(network, fault_ir, name: str) -> list[tuple[str, sp.Expr, tuple, dict
     out = []
     for n in st.nodes:
         h = sp.expand(grad_dot(S[n], n, fields[n]))
-        out.append((f"fault.{name}.node.{n}", h, [S[n]]))
+        out.append((f"fault.{name}.node.{n}", h, [S[n]], S[n]))
     pairs = sorted({tuple(sorted(p)) for p in couplings} | {tuple(sorted(p)) for p in edges})
     for a, b in pairs:
         h = sp.Integer(0)
@@ -121,23 +137,40 @@ def pieces(network, fault_ir, name: str) -> list[tuple[str, sp.Expr, tuple, dict
                 h += grad_dot(S[t], t, couplings[(t, s)])
         e = edges.get(frozenset((a, b)))
         within = [S[a], S[b]]
+        carried = sp.Integer(0)
         if e is not None:
             h += grad_dot(e.storage, a, fields[a]) + grad_dot(e.storage, b, fields[b])
             within.append(e.storage)
-        out.append((f"fault.{name}.pair.{a}.{b}", sp.expand(h), within))
+            carried = e.storage
+        out.append((f"fault.{name}.pair.{a}.{b}", sp.expand(h), within, carried))
     box = {v: r for per in att.boxes.values() for v, r in per.items()}
     order = [v for n in st.nodes for v in symbols[n]]
-    result = []
-    for id_, h, within in out:
-        variables = tuple(v for v in order if v in h.free_symbols)
+    return [Part(id_, h, within, carried, order, box) for id_, h, within, carried in out]
+
+
+@dataclass
+class Part:
+    """One piece of V' along the fault-on system (``h``), the storage it carries in the multiplier's
+    term (each S_i and U_e is carried by exactly one piece, so the carried storages sum to V) and
+    the storages that bound its variables on {V <= v}."""
+    id: str
+    h: sp.Expr
+    within: list
+    carried: sp.Expr
+    order: list
+    box: dict
+
+    def at(self, mu: Fraction) -> tuple[sp.Expr, tuple, dict, list]:
+        """(goal h - mu * carried, its variables, their box, the region's storages)."""
+        goal = sp.expand(self.h - sp.Rational(mu.numerator, mu.denominator) * self.carried) if mu else self.h
+        variables = tuple(v for v in self.order if v in goal.free_symbols)
         # a storage bounds the piece's variables only when it reads no other variable
-        region = [W for W in within if W.free_symbols and W.free_symbols <= set(variables)]
-        result.append((id_, h, variables, {v: box[v] for v in variables}, region))
-    return result
+        region = [W for W in self.within if W.free_symbols and W.free_symbols <= set(variables)]
+        return goal, variables, {v: self.box[v] for v in variables}, region
 
 
-def cct_bound(ctx, network, fault: dict) -> FaultBound:
-    """The certified CCT bound of one fault (``fault``: an entry of the model's ``faults``)."""
+def comparison_bound(ctx, network, fault: dict) -> FaultBound:
+    """The comparison bound t* of one fault (``fault``: an entry of the model's ``faults``)."""
     from cvnl_lang.compiler.ir import SystemIR
     t0 = time.perf_counter()
     name = fault["name"]
@@ -152,17 +185,25 @@ def cct_bound(ctx, network, fault: dict) -> FaultBound:
     if why is not None:
         res.failures.append(f"fault {name}: {why}")
         return res
-    constant = sum((Fraction(str(sp.Rational(h))) for _, h, v, _, _ in parts if not v), Fraction(0))
     levels = band_levels(Fraction(network.level))
-    obs = [query(band_id(id_, name, k), KIND, v, box,
-                 [Constraint(W, None, level) for W in region], h, {}, meta={"fault": name, "band": k})
-           for k, level in enumerate(levels, start=1) for id_, h, v, box, region in parts if v]
+    multipliers = [choose_multiplier(parts, v, Fraction(network.level)) for v in levels]
+    obs, constants = [], []
+    for k, (level, mu) in enumerate(zip(levels, multipliers), start=1):
+        constant = mu * level
+        for part in parts:
+            goal, v, box, region = part.at(mu)
+            if not v:
+                constant += Fraction(str(sp.Rational(goal)))
+                continue
+            obs.append(query(band_id(part.id, name, k), KIND, v, box, [Constraint(W, None, level) for W in region],
+                             goal, {}, meta={"fault": name, "band": k}))
+        constants.append(constant)
     with ctx.ledger.recording() as rec:
         with progress.current().activity(f"fault {name}: {len(obs)} local sups of V' along the fault-on system "
                                          f"({len(levels)} levels)"):
             sups = _sup_each(ctx, obs)
     res.entries = rec.entries
-    totals = [constant] * len(levels)
+    totals = list(constants)
     for ob, e in zip(obs, sups):
         if e.answer == Answer.BOUNDED:
             totals[ob.meta["band"] - 1] += Fraction(e.bound)
@@ -172,8 +213,43 @@ def cct_bound(ctx, network, fault: dict) -> FaultBound:
     if res.failures:
         return res
     res.ok, res.levels, res.sups, res.sup_total = True, levels, totals, totals[-1]
-    res.cct_bound = comparison_time(levels, totals)
+    res.multipliers = multipliers
+    res.cct_bound = comparison_time(levels, totals, multipliers)
+    res.compared, res.comparison, res.method = True, res.cct_bound, "comparison"
     return res
+
+
+MULTIPLIER_GRID = 2048     # grid points per piece of the multiplier's estimate (steers, never a bound)
+
+
+def choose_multiplier(parts: list, level: Fraction, top: Fraction) -> Fraction:
+    """A multiplier mu >= 0 for level v whose bound mu v + Σ_p sup (h_p - mu s_p) the grid
+    estimates put lowest (mu = 0 is the plain sum of sups). Each piece is sampled on its box shrunk
+    towards the origin as the level's set is (the storages grow about quadratically)."""
+    from cvnl_lang.verify.steps.network import _grid, _values
+    shrink = min(1.0, 2.0 * math.sqrt(float(level) / float(top)))
+    samples = []
+    for part in parts:
+        variables = tuple(v for v in part.order if v in (part.h.free_symbols | part.carried.free_symbols))
+        if not variables:
+            continue
+        X = _grid(variables, {v: (part.box[v][0] * shrink, part.box[v][1] * shrink) for v in variables},
+                  MULTIPLIER_GRID)
+        keep = np.ones(len(X), dtype=bool)
+        for W in part.within:
+            if W.free_symbols <= set(variables):
+                keep &= _values(W, variables, X) <= float(level)
+        if keep.any():
+            samples.append((_values(part.h, variables, X)[keep], _values(part.carried, variables, X)[keep]))
+
+    def estimate(mu: float) -> float:
+        return mu * float(level) + sum(float(np.max(h - mu * c)) for h, c in samples)
+    plain = estimate(0.0)
+    if plain <= 0 or not samples:
+        return Fraction(0)
+    tries = [0.0] + [plain / float(level) * 2.0 ** j for j in range(-8, 3)]
+    best = min(tries, key=estimate)
+    return Fraction(best).limit_denominator(1000) if best > 0 else Fraction(0)
 
 
 def _size(ob) -> float:
@@ -200,15 +276,56 @@ def _sup_each(ctx, obs) -> list:
     return out
 
 
-def comparison_time(levels: list[Fraction], sups: list[Fraction]) -> Fraction | None:
-    """Σ_k (v_k - v_{k-1}) / M_k from v_0 = 0; None when some band is never crossed (M_k <= 0)."""
+def comparison_time(levels: list[Fraction], sups: list[Fraction], mus: list[Fraction] | None = None) -> Fraction | None:
+    """Σ_k (v_k - v_{k-1}) / m_k from v_0 = 0; None when some band is never crossed (M_k <= 0).
+
+    On band k, V' <= mu V + C with C = M_k - mu v_k. Where mu v_{k-1} + C > 0 the band takes at
+    least ∫ dV / (mu V + C) = ln(y) / mu >= 2 (y - 1) / ((y + 1) mu) (y = the rates' ratio, ln y >=
+    2 (y - 1) / (y + 1) for y >= 1), which is (v_k - v_{k-1}) / m_k with m_k the rate at the band's
+    midpoint; otherwise m_k = M_k, the rate at its top."""
     if any(m <= 0 for m in sups):
         return None
+    mus = mus or [Fraction(0)] * len(levels)
     t, below = Fraction(0), Fraction(0)
-    for v, m in zip(levels, sups):
+    for v, m, mu in zip(levels, sups, mus):
+        c = m - mu * v
+        if mu > 0 and mu * below + c > 0:
+            m = mu * (v + below) / 2 + c
         t += (v - below) / m
         below = v
     return t
+
+
+def cct_bound(ctx, network, fault: dict) -> FaultBound:
+    """One fault's certified CCT bound: the validated enclosure of its trajectory from the operating
+    point (``fault_enclosure``; the default), the comparison bound above, or the larger of both
+    (``verify { cct_bound = ... }``)."""
+    from cvnl_lang.compiler.ir import SystemIR
+    from .fault_enclosure import enclosure_bound, fault_on_field
+    method = ctx.ir.strategy.options.get("cct_bound", "enclosure")
+    t0 = time.perf_counter()
+    name = fault["name"]
+    if method in ("comparison", "both"):
+        res = comparison_bound(ctx, network, fault)
+    else:
+        res = FaultBound(name, fault.get("file", ""), False)
+    if method in ("enclosure", "both"):
+        fault_ir = SystemIR.from_json(fault["model"])
+        why = _same_states(ctx.ir, fault_ir)
+        if why is not None:
+            res.failures.append(f"fault {name}: {why}")
+            return res
+        with progress.current().activity(f"fault {name}: a validated enclosure of the fault-on trajectory"):
+            enc = enclosure_bound(ctx, network, fault_ir, fault_on_field(network, ctx.ir)[1])
+        res.enclosure = enc
+        if enc.ok:
+            if not res.ok or (res.cct_bound is not None and enc.t_bound > res.cct_bound):
+                res.cct_bound, res.method = enc.t_bound, "enclosure"
+            res.ok = True
+        else:
+            res.failures.append(f"fault {name}: {enc.failure}")
+    res.wall_s = time.perf_counter() - t0
+    return res
 
 
 def cct_bounds(ctx, network, faults: list[dict]) -> list[FaultBound]:

@@ -27,6 +27,8 @@ from cvnl_lang.compiler.passes import energy
 from cvnl_lang.compiler.passes import network_queries as NQ
 from cvnl_lang.verify.contract import Answer
 
+from . import network_level as level_of
+
 TAU = Fraction(1, 2 ** 40)        # strictness of the node inequalities (S_i >= τ, N_i <= -τ off the core)
 LEVEL_SHRINK = Fraction(1, 2 ** 20)   # c sits this fraction below the faces' certified minimum
 BOX_SCALES = (Fraction(1), Fraction(4, 5), Fraction(3, 5), Fraction(2, 5), Fraction(1, 4))
@@ -285,6 +287,7 @@ class NetworkResult:
     failures: list[str] = field(default_factory=list)
     wall_s: float = 0.0
     face_minima: dict = field(default_factory=dict)
+    face_bounds: list = field(default_factory=list)   # network_level.FaceBound per face
     strictness: Fraction = TAU
 
 
@@ -296,30 +299,24 @@ def prove_attempt(ctx, structure, att: NetworkAttempt) -> NetworkResult:
             failures.append(f"{piece.id}: no core box around the origin on which its Hessian is definite")
         else:
             obs += got
-    face_obs = []
-    for n, S in att.faces.items():
-        face_obs += NQ.faces(f"network.face.{n}", tuple(structure.nodes[n].symbols), att.boxes[n], S,
-                             {"subsystem": n})
     res = NetworkResult(False, None, att, structure, failures=failures)
     if failures:
         return res
+    n_faces = sum(2 * len(structure.nodes[n].symbols) for n in att.faces)
     with ctx.ledger.recording() as rec:
-        with progress.current().activity(f"network certificate: {len(obs)} local proofs, {len(face_obs)} face "
-                                         "queries"):
+        with progress.current().activity(f"network certificate: {len(obs)} local proofs, {n_faces} face "
+                                         "queries and their neighbours' terms"):
             proofs = ctx.ledger.prove_many(obs)
-            sups = ctx.ledger.sup_many(face_obs)
+            res.failures = [f"{e.id}: {e.answer}" for e in proofs if e.answer != Answer.PROVED]
+            bounds = level_of.certified_level(ctx.ledger, structure, att.faces, att.boxes, res.failures)
     res.entries = rec.entries
-    res.failures = [f"{e.id}: {e.answer}" for e in proofs if e.answer != Answer.PROVED]
-    minima = {}
-    for ob, e in zip(face_obs, sups):
-        n = ob.meta["subsystem"]
-        if e.answer != Answer.BOUNDED:
-            res.failures.append(f"{e.id}: {e.answer}")
-            continue
-        minima[n] = min(minima.get(n, Fraction(10 ** 30)), -Fraction(e.bound))
-    res.face_minima = minima
-    if res.failures:
+    if res.failures or bounds is None:
         return res
+    res.face_bounds = bounds
+    minima = {}
+    for fb in bounds:
+        minima[fb.node] = min(minima.get(fb.node, fb.total), fb.total)
+    res.face_minima = minima
     low = min(minima.values())
     if low <= 0:
         res.failures.append(f"the storages' smallest value on their boxes' faces is {float(low):.3g}, not positive")
