@@ -31,7 +31,8 @@ from . import network_level as level_of
 
 TAU = Fraction(1, 2 ** 40)        # strictness of the node inequalities (S_i >= τ, N_i <= -τ off the core)
 LEVEL_SHRINK = Fraction(1, 2 ** 20)   # c sits this fraction below the faces' certified minimum
-BOX_SCALES = (Fraction(1), Fraction(4, 5), Fraction(3, 5), Fraction(2, 5), Fraction(1, 4))
+BOX_SCALES = (Fraction(1), Fraction(9, 10), Fraction(4, 5), Fraction(7, 10), Fraction(13, 20), Fraction(3, 5), Fraction(1, 2),
+              Fraction(2, 5), Fraction(1, 4))
 EPS_FRACTIONS = (Fraction(1, 4), Fraction(1, 8), Fraction(1, 2), Fraction(1, 16))
 CORE_FRACTION = Fraction(1, 4)     # the core box's half-width: this share of the box's nearer end
 GRID_POINTS = 4096                 # numeric probes per check (estimates that steer, never a proof)
