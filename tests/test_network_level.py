@@ -164,3 +164,48 @@ def test_the_enclosure_rechecks_and_forged_enclosures_are_rejected(strong3_run):
             f.pop(k)
     r = forged(no_argument)
     assert not r.ok and "no argument" in r.failure
+
+
+@pytest.mark.slow
+def test_a_pushed_mass_chain_gets_an_enclosure_bound_too(tmp_path):
+    """Not a grid: three cells of two masses (4-D subsystems), a constant push on cell 1's first mass
+    while the "fault" lasts. The enclosure bounds how long the push may last, V stays in R until then."""
+    from pathlib import Path
+    from cvnl_lang.cli import main
+    import json
+    text = Path(__file__).parents[1].joinpath("examples/mechanics/mass_chain.net").read_text()
+    post = text.replace("verify { solver = builtin; steps = [local, reach(quadratic)]; level_search = uniform }",
+                        'verify { solver = builtin; steps = [local, reach(quadratic)]; level_search = uniform; '
+                        'faults = "chain_push.net" }')
+    pushed = (text.replace("template TwoMassCell(m1, m2, s, g1, g2, c1, c2, p_max = 2, v_max = 3)",
+                           "template TwoMassCell(m1, m2, s, g1, g2, c1, c2, p_max = 2, v_max = 3, push = 0)")
+                  .replace("der v1 = (-g1 * p1 - s * (p1 - p2) - c1 * v1) / m1",
+                           "der v1 = (-g1 * p1 - s * (p1 - p2) - c1 * v1 + push) / m1")
+                  .replace("c1 = c1[i], c2 = c2[i])", "c1 = c1[i], c2 = c2[i], push = push[i])")
+                  .replace("network mass_chain {", "network chain_push {\n  param push = [3, 0, 0]")
+                  .replace("lyapunov quadratic { }\n", "")
+                  .replace("verify { solver = builtin; steps = [local, reach(quadratic)]; level_search = uniform }",
+                           "verify { system = fault_on }"))
+    (tmp_path / "chain.net").write_text(post)
+    (tmp_path / "chain_push.net").write_text(pushed)
+    out = tmp_path / "out"
+    assert main(["verify", str(tmp_path / "chain.net"), "-o", str(out), "--no-estimates", "--no-plots"]) == 0
+    cert = json.loads((out / "certificate.json").read_text())
+    (fault,) = cert["faults"]
+    assert fault["ok"] and fault["method"] == "enclosure"
+    t_star = Fraction(fault["cct_bound_s"])
+    assert 0 < t_star < 5
+    report = check_certificate(cert, str(out), leaves=False)
+    assert report.ok, report.failure
+    syms, V, post_ir = _V(cert)
+    fm = {f["name"]: f for f in post_ir.strategy.options["faults"]}[fault["name"]]
+    _, during = network_field(SystemIR.from_json(fm["model"]))
+    x, dt, t, level = np.zeros((1, len(syms))), 1e-3, 0.0, float(Fraction(cert["network_certificate"]["level"]))
+    while t < float(t_star):
+        k1 = during(x); k2 = during(x + dt / 2 * k1); k3 = during(x + dt / 2 * k2); k4 = during(x + dt * k3)
+        x, t = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), t + dt
+        assert float(V(*x[0])) <= level
+    for _ in range(int(0.2 / dt)):                    # and it does leave soon after: the bound is not vacuous
+        k1 = during(x); k2 = during(x + dt / 2 * k1); k3 = during(x + dt / 2 * k2); k4 = during(x + dt * k3)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    assert float(V(*x[0])) > level

@@ -24,7 +24,7 @@ import sympy as sp
 from cvnl_lang.verify.arb.enclosure import enclose, region_test
 
 STEP = Fraction(1, 4000)     # s: the proposal's step (the boxes' error grows with it; 1/1000 lost 2-10% on case9)
-HORIZON = Fraction(10)       # s: a trajectory still in R after this long is bounded by it
+HORIZON = Fraction(5)        # s: a trajectory still in R after this long is bounded by it (a 5 s fault)
 
 
 @dataclass
