@@ -2,7 +2,8 @@
 
 From the operating point the fault-on system runs for a clearing time t_c; then the post-fault
 system takes over. The simulated CCT is the first t_c on a grid after which the post-fault
-trajectory no longer converges (plain RK4, as `cvnlc simulate`). The fault-on trajectory is
+trajectory no longer converges (plain RK4, as `cvnlc simulate`; a trajectory that enters the
+certified set R counts as converged from then on, R being a certified region of attraction). The fault-on trajectory is
 integrated once; the post-fault system runs from every 20th of its grid points as one batch, then
 from each point of the window before the first that fails (it assumes, as every CCT does, that a
 later clearing is no better than an earlier one).
@@ -19,8 +20,64 @@ POST_T = 40.0
 COARSE = 20            # clearing times per coarse step (20 ms)
 
 
-def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S) -> dict:
-    from cvnl_lang.verify.simulate import integrate, network_field
+SETTLE_EVERY = 25      # RK4 steps between the checks whether a post-fault trajectory entered R
+
+
+def _integrate(post, X0, inside=None, T=POST_T, dt=0.01, tol=1e-2, blowup=1e3) -> np.ndarray:
+    """Which post-fault trajectories from X0 converge: as ``simulate.integrate`` (RK4, |x| < tol at T),
+    except that one which enters the certified set R (``inside``: a test of points) is converged from
+    then on, since R is a certified region of attraction, and is not integrated further."""
+    if inside is None:
+        from cvnl_lang.verify.simulate import integrate
+        return integrate(post, X0, T=T)[0]
+    X = X0.copy()
+    alive = np.ones(len(X), dtype=bool)
+    settled = np.zeros(len(X), dtype=bool)
+    for step in range(int(T / dt)):
+        if step % SETTLE_EVERY == 0:
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            got = inside(X[idx])
+            settled[idx[got]] = True
+            alive[idx[got]] = False
+        Y = X[alive]
+        k1 = post(Y)
+        k2 = post(Y + 0.5 * dt * k1)
+        k3 = post(Y + 0.5 * dt * k2)
+        k4 = post(Y + dt * k3)
+        X[alive] = Y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        big = ~np.isfinite(X).all(axis=1) | (np.abs(X).max(axis=1) > blowup)
+        alive &= ~big
+    norms = np.linalg.norm(np.nan_to_num(X, nan=np.inf), axis=1)
+    return settled | (norms < tol)
+
+
+def region_test(network, post_ir):
+    """A test of points (rows in the post-fault model's state order) for R = {x in D : V(x) <= c},
+    0.1% inside its level; None when the network's storages cannot be evaluated here."""
+    import sympy as sp
+    from cvnl_lang.verify.simulate import network_field
+    try:
+        syms, _ = network_field(post_ir)
+        att, st = network.attempt, network.structure
+        V = sp.lambdify(syms, sp.Add(*[att.faces[n] for n in st.nodes], *[e.storage for e in st.edges]), "numpy")
+        box = {x: r for per in att.boxes.values() for x, r in per.items()}
+        lo = np.array([float(box[x][0]) for x in syms])
+        hi = np.array([float(box[x][1]) for x in syms])
+    except (AttributeError, KeyError, TypeError, ValueError):
+        return None
+    level = 0.999 * float(network.level)
+
+    def inside(X):
+        ok = np.all((X >= lo) & (X <= hi), axis=1)
+        vals = np.asarray(V(*[X[:, k] for k in range(X.shape[1])]), dtype=float)
+        return ok & (np.broadcast_to(vals, ok.shape) <= level)
+    return inside
+
+
+def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S, inside=None) -> dict:
+    from cvnl_lang.verify.simulate import network_field
     t0 = time.perf_counter()
     _, post = network_field(post_ir)
     _, during = network_field(fault_ir)
@@ -40,14 +97,14 @@ def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S) -> dict:
     # coarse, then fine: the post-fault system from every COARSE-th clearing time, then from each one in
     # the window before the first coarse failure (a 20th of the trajectories for the same 1 ms answer)
     coarse = np.arange(0, len(X), COARSE)
-    converged, _ = integrate(post, X[coarse], T=POST_T)
+    converged = _integrate(post, X[coarse], inside)
     lost = np.flatnonzero(~converged)
     if lost.size == 0:
         cct = None
     else:
         hi = coarse[lost[0]]
         window = np.arange(max(0, hi - COARSE + 1), hi + 1)
-        fine, _ = integrate(post, X[window], T=POST_T)
+        fine = _integrate(post, X[window], inside)
         cct = float(window[np.flatnonzero(~fine)[0]] * FAULT_DT)
     return {"cct_simulated_s": cct, "grid_s": FAULT_DT, "horizon_s": horizon_s,
             "note": None if cct is not None else f"every clearing time up to {horizon_s:g} s converged",
@@ -59,6 +116,8 @@ def fault_rows(run_ir, outcome) -> list[dict]:
     from cvnl_lang.compiler.ir import SystemIR
     faults = {f["name"]: f for f in run_ir.strategy.options.get("faults") or []}
     rows = []
+    network = getattr(outcome, "network", None)
+    inside = region_test(network, run_ir) if network is not None and getattr(network, "attempt", None) else None
     for fb in getattr(outcome, "faults", []):
         row = {"name": fb.name, "file": fb.file, "certified": fb.ok,
                "cct_bound_s": None if fb.cct_bound is None else float(fb.cct_bound),
@@ -68,7 +127,7 @@ def fault_rows(run_ir, outcome) -> list[dict]:
                "enclosure_bound_s": None if fb.enclosure is None or not fb.enclosure.ok
                else float(fb.enclosure.t_bound)}
         if fb.name in faults:
-            sim = simulated_cct(run_ir, SystemIR.from_json(faults[fb.name]["model"]))
+            sim = simulated_cct(run_ir, SystemIR.from_json(faults[fb.name]["model"]), inside=inside)
             row.update(sim)
             if row["cct_bound_s"] is not None and sim["cct_simulated_s"]:
                 row["ratio"] = row["cct_bound_s"] / sim["cct_simulated_s"]

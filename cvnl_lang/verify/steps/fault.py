@@ -329,5 +329,5 @@ def cct_bound(ctx, network, fault: dict) -> FaultBound:
 
 
 def cct_bounds(ctx, network, faults: list[dict]) -> list[FaultBound]:
-    progress.current().phase(f"critical clearing times: {len(faults)} faults")
+    progress.current().phase(f"critical clearing times: {len(faults)} fault{'' if len(faults) == 1 else 's'}")
     return [cct_bound(ctx, network, f) for f in faults]
