@@ -86,7 +86,8 @@ def build_report(ctx, outcome, *, estimates: bool = True, simulation: dict | Non
                      "total_area": None, "wall_s": network_form["wall_s"], "network_level": network_form["level"]})
         final_area = {n: sl["measure"] for n, sl in network_form["slices"].items()}
     dims = {s.name: len(s.states) for s in ctx.ir.subsystems}
-    rep = {"network": ctx.ir.network, "result": outcome.result, "subsystems": names, "dimensions": dims,
+    level_limits = {} if network_set is not None else _level_limits(outcome)
+    rep = {"network": ctx.ir.network, "level_limits": level_limits, "result": outcome.result, "subsystems": names, "dimensions": dims,
             "total_label": total_label(dims.values()), "rows": rows, "final": final,
             "final_area": final_area, "final_total_area": sum(final_area.values()),
             "final_measures": {n: m.to_json() for n, m in final_measures.items()},
@@ -178,7 +179,7 @@ def render_markdown(rep: dict) -> str:
     out += ["", _caption(rep, names) + (" The network form's row has no area or per-subsystem levels: its "
                                          "certified set is one sublevel set of V in the whole network's space "
                                          "(next section)." if net else ""), ""]
-    out += _network_section(rep, names) if net else _final_table(rep, names)
+    out += _network_section(rep, names) if net else _final_table(rep, names) + _limit_lines(rep, names)
     if rep.get("truth_estimates"):
         out += [""] + _truth_table(rep, names)
     if rep.get("simulation"):
@@ -275,6 +276,57 @@ def _guidance_lines(g: dict) -> list[str]:
     if g.get("checked_without_effect"):
         out += ["", "Checked without effect (not suggested): " + "; ".join(g["checked_without_effect"]) + "."]
     out += ["", f"These checks took {g['wall_s']:.1f} s."]
+    return out
+
+
+def _level_limits(outcome) -> dict:
+    """Per subsystem of the region: what held its level in the per-subsystem search (its grid
+    estimates), its level as a share of its isolated level, and whether that isolated level is the
+    box's cap (its set would touch the domain box)."""
+    out = {}
+    for n, r in (outcome.region or {}).items():
+        st = next((s for s in outcome.steps if s.name == r.get("step")), None)
+        lim = ((st.detail.get("limits") or {}).get(n) if st is not None else None)
+        if lim is None and st is not None and st.scale is not None:   # one scale for all (uniform search)
+            lim = {"by": "isolated"} if st.scale >= 1 else {"by": "uniform", "scale": float(st.scale)}
+        if lim is None:
+            continue
+        iso = (outcome.isolated.get(r["candidate"]) or {}).get(n)
+        share = float(r["level"] / iso.outer) if iso is not None and iso.outer else None
+        capped = bool(iso is not None and iso.box_cap is not None and iso.outer is not None and iso.outer >= iso.box_cap)
+        out[n] = {**lim, "share_of_isolated": share, "isolated_box_capped": capped}
+    return out
+
+
+def _limit_lines(rep: dict, names: list[str]) -> list[str]:
+    limits = rep.get("level_limits") or {}
+    if not limits:
+        return []
+    out = ["", "What holds each level (**estimate**: what the per-subsystem search saw on its grids when a "
+           "larger level of that subsystem was tried; the certificate does not rest on it):", ""]
+    for n in names:
+        lim = limits.get(n)
+        if lim is None:
+            continue
+        share = "" if lim.get("share_of_isolated") is None else f" ({lim['share_of_isolated']:.0%} of its isolated level)"
+        by = lim["by"]
+        if by == "isolated":
+            why = ("its isolated level, which its domain box caps (its set touches the box: a wider domain may "
+                   "raise it)" if lim.get("isolated_box_capped") else "its isolated level (its own decrease)")
+        elif by == "own":
+            why = ("its own decrease: a larger set of it does not contract under its neighbours' inputs"
+                   + (f" (nor do {', '.join(lim['into'])})" if lim.get("into") else ""))
+        elif by == "coupling":
+            them = "it" if len(lim["into"]) == 1 else "them"
+            why = f"its coupling into {', '.join(lim['into'])}: a larger set of it drives {them} past {'its' if them == 'it' else 'their'} decrease"
+        elif by == "uniform":
+            why = (f"the uniform scale {lim['scale']:.4g} of every isolated level, which the weakest subsystem "
+                   "sets (level_search = per_subsystem or both searches each level on its own)")
+        elif by == "stall":
+            why = "the reach iteration: it stops short of the local set"
+        else:
+            why = "the search's budget: it stopped before a larger level failed"
+        out.append(f"- {n}{share}: {why}")
     return out
 
 

@@ -93,6 +93,8 @@ def step_json(step) -> dict:
                              for bx in ch.boxes]
     if "factors" in det:
         d["factors"] = {k: _f(v) for k, v in det["factors"].items()}
+    if "limits" in det:
+        d["limits"] = det["limits"]
     if "target" in det:
         d["target"] = {k: _f(v) for k, v in det["target"].items()}
     d["chosen"] = bool(det.get("chosen"))

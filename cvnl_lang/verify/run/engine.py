@@ -328,6 +328,8 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
     factors = {n: max(f0, floor, least[n]) for n in names}
     steps = {n: RAISE_FIRST for n in names}
     evaluations = 0
+    held: dict = {}     # subsystem -> who did not contract when its last raise failed (estimates)
+
     def raised(n):
         return min(Fraction(1), factors[n] + steps[n])
 
@@ -345,6 +347,7 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
                 factors[n] = hi
             else:
                 steps[n] /= 2
+                held[n] = list(getattr(est, "stuck", []))
     best = None
     tried = []
     for _attempt in range(3):
@@ -356,7 +359,7 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
         if res.ok:
             best = StepRecord(step_name, True, res.start, None, time.perf_counter() - t1,
                               {"chain": res, "factors": dict(factors), "attempts": tried,
-                               "estimates": evaluations})
+                               "estimates": evaluations, "limits": level_limits(factors, held)})
             break
         # step back: halve the raises of the failing subsystem and of its sources (all, if unknown)
         blame = {res.failed_at} | sources[res.failed_at] if res.failed_at else set(names)
@@ -370,6 +373,27 @@ def per_subsystem_search(ctx, kind: str, est, iso_outer: dict, target: dict, uni
     else:
         best.name = step_name + "/per_subsystem"
     return best
+
+
+def level_limits(factors: dict, held: dict) -> dict:
+    """Per subsystem, what held its level in the search (grid estimates, never a proof): "isolated"
+    (it reached its isolated level), "own" (a larger set of its own did not contract under its
+    neighbours' inputs), "coupling" (a larger set drove the subsystems in ``into`` past their
+    decrease), "stall" (the reach iteration stopped short of the target), "budget" (the search
+    stopped before a raise of it failed)."""
+    out = {}
+    for n, f in factors.items():
+        if f >= 1:
+            out[n] = {"by": "isolated"}
+        elif n not in held:
+            out[n] = {"by": "budget"}      # never refused a raise: the search's evaluations ran out
+        elif n in held[n]:
+            out[n] = {"by": "own", "into": sorted(set(held[n]) - {n})}
+        elif held.get(n):
+            out[n] = {"by": "coupling", "into": sorted(held[n])}
+        else:
+            out[n] = {"by": "stall"}
+    return out
 
 
 def neural_targets(ctx, kind: str, quad_levels: dict[str, Fraction]) -> dict[str, Fraction] | None:

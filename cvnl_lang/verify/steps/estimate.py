@@ -200,7 +200,8 @@ class ChainEstimator:
             return est + self.slack * (vn - est)
 
         c = dict(zip(names, self._each(inner, names)))
-        return None if any(x is None for x in c.values()) else c
+        self.stuck = [n for n, x in c.items() if x is None]   # who did not contract (why a chain fails)
+        return None if self.stuck else c
 
     def chain(self, start: dict, target: dict, max_iter: int = 40, stall: float = 1e-4,
               robust: float = 0.0) -> tuple[bool, list[dict]]:
@@ -218,6 +219,7 @@ class ChainEstimator:
             seq.append(dict(c))
             v = c
             if progress < stall and not all(v[n] <= float(target[n]) for n in names):
+                self.stuck = []    # every one contracts, too slowly to reach the target
                 return False, seq
         return all(v[n] <= float(target[n]) for n in names), seq
 
