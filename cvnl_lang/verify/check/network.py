@@ -10,8 +10,10 @@ that an answer decided, whose leaves are then re-checked with arb):
            states whose equations no coupling writes; then, exactly,
            V' = Σ_i N_i + Σ_e E_e with N_i = ∇S_i · f_i and
            E_e = ∇S_a · G_ab + ∇S_b · G_ba + ∇_a U_e · f_a + ∇_b U_e · f_b;
-  (node)   -S_i < 0 and N_i < 0 on D_i \\ {0};
-  (edge)   -U_e <= 0 and E_e <= 0 on D_a × D_b;
+  (node)   -S_i < 0 and N_i + Σ_{e∋i} s_{e,i} q_{e,i}² < 0 on D_i \\ {0} ((s_a, s_b) >= 0 an edge's slacks);
+  (edge)   -U_e <= 0 and E_e − k_e (q_a − q_b)² <= 0 on D_a × D_b, k_e = s_a s_b / (s_a + s_b) (the
+           pieces then add up to V' + Σ_e (s_a q_a + s_b q_b)² / (s_a + s_b) >= V', an identity
+           checked here);
   (level)  0 < c < a lower bound of V on every face F of D_i: min_F S_i plus, for neighbours j
            whose terms are answered, min over F × D_j of U_e + S_j (each term of V is >= 0).
 Each "h < 0 on the box off 0" (or "h <= 0") rests on h(0) = 0, ∇h(0) = 0 (exact) and two kinds of
@@ -119,20 +121,60 @@ class NetworkArgument:
     def _zero_G(self, t: str) -> sp.Matrix:
         return sp.zeros(len(self.m.subsystems[t].symbols), 1)
 
+    def _slack(self, a: str, b: str, e: dict):
+        """(s_a, s_b, q_a, q_b): the decrease moved from the nodes a, b to the edge ((0, 0): none)."""
+        stated = e.get("slack", ["0", "0"])
+        _need(isinstance(stated, list) and len(stated) == 2, "network split", f"the slack of the edge {a}–{b} is "
+              "not two numbers")
+        s_a, s_b = (exact(x, f"slack of the edge {a}–{b}") for x in stated)
+        _need(s_a >= 0 and s_b >= 0, "network split", f"the slacks of the edge {a}–{b} must be >= 0")
+        if not (s_a or s_b):
+            return s_a, s_b, None, None
+        pos = e.get("positions")
+        _need(isinstance(pos, list) and len(pos) == 2, "network split", f"the edge {a}–{b} names no positions")
+        qa = next((x for x in self.m.subsystems[a].symbols if str(x) == pos[0]), None)
+        qb = next((x for x in self.m.subsystems[b].symbols if str(x) == pos[1]), None)
+        _need(qa is not None and qb is not None, "network split",
+              f"the edge {a}–{b}'s positions are not states of {a} and {b}")
+        return s_a, s_b, qa, qb
+
     def pieces(self, S: dict, edges: list, boxes: dict) -> list[tuple]:
-        """[(id, h, strict, variables' box, edge or None)] of every local inequality."""
+        """[(id, h, strict, variables' box, edge or None)] of every local inequality. With slacks
+        (s_a, s_b), node a's decrease gains s_a q_a², node b's s_b q_b² and the edge's loses
+        k (q_a − q_b)², k = s_a s_b / (s_a + s_b); their sum is then V' + Σ_e (s_a q_a + s_b q_b)² /
+        (s_a + s_b) >= V' (checked as an identity below)."""
         out = []
+        slacks = {(a, b): self._slack(a, b, e) for a, b, _, e in edges}
+        node_extra = {n: sp.Integer(0) for n in self.m.subsystems}
+        for (a, b), (s_a, s_b, qa, qb) in slacks.items():
+            if s_a or s_b:
+                node_extra[a] += _rat(s_a) * qa ** 2
+                node_extra[b] += _rat(s_b) * qb ** 2
+        total, plain = sp.Integer(0), sp.Integer(0)
         for n, sub in self.m.subsystems.items():
+            N = self._grad_dot(S[n], n, sub.f)
             out.append((f"network.storage.{n}", sp.expand(-S[n]), True, boxes[n], None))
-            out.append((f"network.decrease.{n}", sp.expand(self._grad_dot(S[n], n, sub.f)), True, boxes[n], None))
+            out.append((f"network.decrease.{n}", sp.expand(N + node_extra[n]), True, boxes[n], None))
+            total, plain = total + N + node_extra[n], plain + N
+        leftover = sp.Integer(0)
         for a, b, U, e in edges:
             E = sp.Integer(0)
             for t, s in ((a, b), (b, a)):
                 E += self._grad_dot(S[t], t, self.m.couplings.get((t, s), self._zero_G(t)))
                 E += self._grad_dot(U, t, self.m.subsystems[t].f)
+            s_a, s_b, qa, qb = slacks[(a, b)]
+            moved = sp.Integer(0)
+            if s_a and s_b:
+                moved = _rat(s_a * s_b / (s_a + s_b)) * (qa - qb) ** 2
+            if s_a or s_b:
+                leftover += (_rat(s_a) * qa + _rat(s_b) * qb) ** 2 / _rat(s_a + s_b)
             box = {**boxes[a], **boxes[b]}
             out.append((f"network.storage.{a}.{b}", sp.expand(-U), False, box, e))
-            out.append((f"network.decrease.{a}.{b}", sp.expand(E), False, box, e))
+            out.append((f"network.decrease.{a}.{b}", sp.expand(E - moved), False, box, e))
+            total, plain = total + E - moved, plain + E
+        # the pieces' sum is V' plus squares divided by positive numbers: at least V'
+        _need(sp.expand(total - plain - leftover) == 0, "network split",
+              "the pieces do not add up to V' plus the slacks' squares")
         return out
 
     def _record(self, id_: str) -> dict:

@@ -23,7 +23,8 @@ def network_json(result) -> dict:
         "storages": {n: expr_to_json(att.faces[n]) for n in st.nodes},
         "weights": {n: {str(p.velocity): str(k) for p, k in zip(node.pairs, node.weights)} for n, node in st.nodes.items()},
         "edges": [{"a": e.a, "b": e.b, "storage": expr_to_json(e.storage), "weight": str(e.weight),
-                   "positions": [str(e.position_a), str(e.position_b)]} for e in st.edges],
+                   "positions": [str(e.position_a), str(e.position_b)],
+                   "slack": [_f(x) for x in att.slack.get((e.a, e.b), (0, 0))]} for e in st.edges],
         "pieces": [{"id": p.id, **{k: v for k, v in p.meta.items()}, "strict": p.strict, "zero": p.zero,
                     "variables": [str(v) for v in p.variables], "reduced": p.reduced,
                     "core": None if p.core is None else {

@@ -1,12 +1,16 @@
 """The network certificate: V = Σ_i S_i + Σ_e U_e from the model's energy structure, each of its
 local inequalities proved in one subsystem's or one edge's own variables.
 
-Claim (checked by ``verify/check/network.py``): with D = prod_i D_i a box inside the domains,
-  (node)  S_i > 0 and N_i = ∇S_i · f_i < 0 on D_i \\ {0};
-  (edge)  U_e >= 0 and E_e <= 0 on D_a × D_b (in z = q_a − q_b where they depend on it alone);
-  (level) S_i > c on every face of D_i, c > 0;
-the set R = {x in D : V(x) <= c} is positively invariant (V' = Σ N_i + Σ E_e <= 0, and V >= S_i > c
-on the boundary of D) and V' < 0 on R \\ {0}, so every trajectory from R converges to the origin.
+Claim (checked by ``verify/check/network.py``): with D = prod_i D_i a box inside the domains and
+slacks (s_a, s_b) >= 0 per edge (0 unless an edge needs one), k_e = s_a s_b / (s_a + s_b),
+  (node)  S_i > 0 and N_i + Σ_{e∋i} s_{e,i} q_{e,i}² < 0 on D_i \\ {0}, N_i = ∇S_i · f_i;
+  (edge)  U_e >= 0 and E_e − k_e z_e² <= 0 on D_a × D_b (z_e = q_a − q_b; in z where they depend
+          on it alone);
+  (level) V > c on every face of D (network_level.py), c > 0;
+V' = Σ N_i + Σ E_e is the sum of those pieces minus Σ_e (s_a q_a + s_b q_b)² / (s_a + s_b) <= 0, so the set
+R = {x in D : V(x) <= c} is positively invariant (V' <= 0, V > c on the boundary of D) and V' < 0 on
+R \\ {0}: every trajectory from R converges to the origin. A slack lets a node whose decrease has
+room pay for an edge whose share of V' turns positive far out (a line's force past its peak).
 
 This module picks ε (the cross term) and D with numeric estimates (never a proof), asks the
 ledger for every proof and face query (``compiler/passes/network_queries.py``) and reads the
@@ -63,6 +67,7 @@ class NetworkAttempt:
     pieces: list[Piece] = field(default_factory=list)
     faces: dict = field(default_factory=dict)   # subsystem -> storage S_i
     estimate_failure: str | None = None
+    slack: dict = field(default_factory=dict)   # (a, b) -> (s_a, s_b): decrease moved from the nodes to the edge
 
 
 def _frac(x) -> Fraction:
@@ -110,10 +115,22 @@ def _at(expr, eps: Fraction) -> sp.Expr:
     return sp.expand(expr.subs(EPS, _rational(eps)))
 
 
-def build_pieces(structure, terms: Terms, eps: Fraction, boxes: dict) -> list[Piece]:
+def _position_of(e, n: str) -> sp.Symbol:
+    return e.position_a if n == e.a else e.position_b
+
+
+def build_pieces(structure, terms: Terms, eps: Fraction, boxes: dict, slack: dict | None = None) -> list[Piece]:
+    """The local inequalities at ε on ``boxes``. ``slack`` {(a, b): (s_a, s_b)}, both >= 0, moves
+    decrease from the nodes to an edge: node a's decrease gets + s_a q_a², node b's + s_b q_b², the
+    edge's − k z² with k = s_a s_b / (s_a + s_b); since s_a q_a² + s_b q_b² − k (q_a − q_b)² =
+    (s_a q_a + s_b q_b)² / (s_a + s_b) >= 0, the pieces' sum is at least V'."""
+    slack = slack or {}
     pieces = []
     for n, node in structure.nodes.items():
-        for what, h in (("storage", -_at(terms.node_storage[n], eps)), ("decrease", _at(terms.node_decrease[n], eps))):
+        extra = sp.Add(*[_rational(slack[(e.a, e.b)][0 if n == e.a else 1]) * _position_of(e, n) ** 2
+                         for e in structure.edges if (e.a, e.b) in slack and n in (e.a, e.b)])
+        for what, h in (("storage", -_at(terms.node_storage[n], eps)),
+                        ("decrease", sp.expand(_at(terms.node_decrease[n], eps) + extra))):
             var = tuple(v for v in node.symbols if v in h.free_symbols)
             pieces.append(Piece(f"network.{what}.{n}", var, {v: boxes[n][v] for v in var}, h, True,
                                 {"subsystem": n, "what": what}))
@@ -124,8 +141,9 @@ def build_pieces(structure, terms: Terms, eps: Fraction, boxes: dict) -> list[Pi
         zbox = {z: (lo_a - hi_b, hi_a - lo_b)}
         full_vars = tuple(structure.nodes[e.a].symbols) + tuple(structure.nodes[e.b].symbols)
         full_box = {**boxes[e.a], **boxes[e.b]}
+        moved = _rational(edge_share(*slack.get((e.a, e.b), (0, 0)))) * (e.position_a - e.position_b) ** 2
         for what, h in (("storage", -terms.edge_storage[(e.a, e.b)]),
-                        ("decrease", _at(terms.edge_decrease[(e.a, e.b)], eps))):
+                        ("decrease", sp.expand(_at(terms.edge_decrease[(e.a, e.b)], eps) - moved))):
             meta = {"edge": [e.a, e.b], "what": what}
             g = energy.reduced(h, e.position_a, e.position_b, z)
             if g is not None:
@@ -228,6 +246,61 @@ def choose_eps(structure, terms: Terms) -> Fraction | None:
     return Fraction(lo).limit_denominator(10 ** 4)
 
 
+SLACK_MARGIN = Fraction(5, 4)    # the slack asked for: this multiple of what the edge's grid needs
+
+
+def edge_share(s_a, s_b) -> Fraction:
+    """k = s_a s_b / (s_a + s_b): the most of (q_a − q_b)² that s_a q_a² + s_b q_b² covers."""
+    s_a, s_b = Fraction(s_a), Fraction(s_b)
+    return s_a * s_b / (s_a + s_b) if s_a and s_b else Fraction(0)
+
+
+def _room(piece: Piece, position) -> float:
+    """How much of q² a node's decrease can take on its grid: min (−N_i) / q² where q ≠ 0."""
+    X = _grid(piece.variables, piece.box)
+    k = piece.variables.index(position)
+    q = X[:, k]
+    keep = np.abs(q) > 1e-9
+    return float(np.min(-_values(piece.h, piece.variables, X)[keep] / q[keep] ** 2))
+
+
+def edge_slack(structure, pieces: list, failures: list) -> dict | None:
+    """{(a, b): (s_a, s_b)} for edge decreases in z that fail on their grids: each edge needs
+    k_e = the grid's largest E_e(z) / z² times the margin, and its two nodes share it in proportion
+    to the room their decreases have (``_room``); None when anything else fails (a node piece, an
+    edge piece not in z alone) or the nodes have no room: slack cannot mend those."""
+    need = {}
+    for piece, _ in failures:
+        if piece.meta.get("what") != "decrease" or "edge" not in piece.meta or piece.reduced is None:
+            return None
+        X = _grid(piece.variables, piece.box)
+        zz = X[:, 0]
+        keep = np.abs(zz) > 1e-12
+        k = float(np.max(_values(piece.h, piece.variables, X)[keep] / zz[keep] ** 2))
+        if not (k > 0 and math.isfinite(k)):
+            return None
+        need[tuple(piece.meta["edge"])] = k * float(SLACK_MARGIN)
+    if not need:
+        return None
+    node_piece = {p.meta["subsystem"]: p for p in pieces if p.meta.get("what") == "decrease" and "subsystem" in p.meta}
+    edges = {(e.a, e.b): e for e in structure.edges}
+    room = {}
+    for (a, b) in need:
+        for n, q in ((a, edges[(a, b)].position_a), (b, edges[(a, b)].position_b)):
+            if n not in room:
+                room[n] = _room(node_piece[n], q) if q in node_piece[n].variables else 0.0
+    if any(not (room[n] > 0) for n in room):
+        return None
+    out = {}
+    for (a, b), k in need.items():
+        # s_a = k (1 + r), s_b = k (1 + 1 / r) gives exactly k; r = room_a / room_b puts more on the roomier
+        r = room[a] / room[b]
+        s_a = Fraction(k * (1 + r)).limit_denominator(10 ** 6) + Fraction(1, 10 ** 6)
+        s_b = Fraction(k * (1 + 1 / r)).limit_denominator(10 ** 6) + Fraction(1, 10 ** 6)
+        out[(a, b)] = (s_a, s_b)
+    return out
+
+
 def face_estimate(S, variables, box) -> float:
     best = math.inf
     for v in variables:
@@ -255,12 +328,17 @@ def plan(ctx, structure) -> tuple[NetworkAttempt | None, list[str]]:
         for frac in EPS_FRACTIONS:
             eps = Fraction(eps_max * frac).limit_denominator(10 ** 4)
             pieces = build_pieces(structure, terms, eps, boxes)
-            failure = next((f for f in map(estimated_violation, pieces) if f), None)
-            if failure is None:
+            failures = [(p, f) for p in pieces for f in [estimated_violation(p)] if f]
+            slack = edge_slack(structure, pieces, failures)
+            if slack:     # only edge decreases failed: let their nodes' decrease pay for them
+                pieces = build_pieces(structure, terms, eps, boxes, slack)
+                failures = [(p, f) for p in pieces for f in [estimated_violation(p)] if f]
+            if not failures:
                 att = NetworkAttempt(eps, scale, boxes, pieces)
                 att.faces = {n: _at(terms.node_storage[n], eps) for n in structure.nodes}
+                att.slack = slack or {}
                 return att, seen
-            seen.append(f"box scale {scale}, ε = {eps}: {failure}")
+            seen.append(f"box scale {scale}, ε = {eps}: {failures[0][1]}")
     return None, seen
 
 
