@@ -55,9 +55,9 @@ def _forms(ev, lo, hi):
     st = affine.a_mlp(ev.weights[node.args[0]], x, states[node.args[0]], h)
     forms: list = []
     affine.eval_affine(ev.prog, ev.weights, lo, hi, vals, states, list(node.args[1:]), forms)
-    t = affine.Aff(*[torch.stack([getattr(f, k) for f in forms], 1) for k in ("c", "g", "r")])
+    t = affine.stack_forms(forms)
     Xt = tuple(torch.stack([affine.a_range(f, h)[j] for f in forms], 1) for j in (0, 1))
-    return ev.weights[node.args[0]], st, t, Xt, affine.a_range(st["grad"], h.unsqueeze(1)), h
+    return ev.weights[node.args[0]], st, t, Xt, affine.a_range(st["grad"], affine.vector_h(h)), h
 
 
 def test_push_forward_is_exact_along_an_invariant_direction():

@@ -12,6 +12,12 @@ Operations (all rigorous; ``gamma`` below is a bound of the float rounding of th
   * linear map W (exact float64 weights): (W c + b, W g, |W| r + gamma)
 Each node's final enclosure is X = (interval enclosure) intersected with the form's range, and X
 is what the next nonlinear step linearises over -- products and curvature go to the remainder.
+
+Layout: the slopes' variable axis is axis 1 of g in every form: g is [B, n] for a scalar form
+(c, r [B]) and [B, n, H] for a vector form of H values (c, r [B, H]), so that every elementwise
+operation on g runs over contiguous rows of H values and a linear map is one matrix product
+g @ W.T over B n rows. Half-widths h are [B, n] for scalar forms and [B, n, 1] (``vector_h``)
+for vector forms.
 """
 from __future__ import annotations
 
@@ -31,18 +37,63 @@ GAM = 2.0 * U
 
 @dataclass
 class Aff:
-    c: torch.Tensor   # [...]
-    g: torch.Tensor   # [..., n]
-    r: torch.Tensor   # [...], >= 0, rigorous
+    c: torch.Tensor   # [B] or [B, H]
+    g: torch.Tensor   # [B, n] or [B, n, H]: the variable axis is axis 1
+    r: torch.Tensor   # like c, >= 0, rigorous
+
+
+def vector_h(h: torch.Tensor) -> torch.Tensor:
+    """Half-widths [B, n] shaped for vector forms: [B, n, 1]."""
+    return h.unsqueeze(-1)
+
+
+def stack_forms(forms: list[Aff]) -> Aff:
+    """Scalar forms of the same boxes as one vector form (values on the last axis)."""
+    return Aff(torch.stack([f.c for f in forms], -1), torch.stack([f.g for f in forms], -1),
+               torch.stack([f.r for f in forms], -1))
+
+
+def _per_form(x: torch.Tensor) -> torch.Tensor:
+    """A per-form tensor (like c) broadcast along the slopes' variable axis."""
+    return x.unsqueeze(1)
+
+
+# Sums over the slopes' variable axis, written as adds of its slices up to this many variables:
+# each slice is a whole contiguous row block, and the adds are cheaper than torch's reduction.
+# (For two terms the result is the same float as the reduction's.)
+SLICE_SUM_MAX = 8
+
+
+def sum_slopes(x: torch.Tensor) -> torch.Tensor:
+    """x.sum(1) over the variable axis."""
+    n = x.shape[1]
+    if n == 0 or n > SLICE_SUM_MAX:
+        return x.sum(1)
+    s = x[:, 0]
+    for k in range(1, n):
+        s = s + x[:, k]
+    return s
+
+
+def dot_h(x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """(x * h).sum(1) for slopes x and half-widths h broadcast to them."""
+    n = x.shape[1]
+    if n == 0 or n > SLICE_SUM_MAX:
+        return (x * h).sum(1)
+    s = x[:, 0] * h[:, 0]
+    for k in range(1, n):
+        s = s + x[:, k] * h[:, k]
+    return s
 
 
 def _mag(c, g, h):
-    return c.abs() + (g.abs() * h).sum(-1)
+    return c.abs() + dot_h(g.abs(), h)
 
 
 def a_range(a: Aff, h) -> tuple[torch.Tensor, torch.Tensor]:
-    # c is finite (``_fix``); a NaN or infinite radius gives the whole line
-    s = torch.nan_to_num(up_sum((a.g.abs() * h).sum(-1) + a.r, a.g.shape[-1] + 1), nan=INF)
+    # c is finite (``_fix``); a NaN or infinite radius gives the whole line (posinf too: nan_to_num
+    # would otherwise make an infinite radius the largest float)
+    s = torch.nan_to_num(up_sum(dot_h(a.g.abs(), h) + a.r, a.g.shape[1] + 1), nan=INF, posinf=INF)
     return sanitize(dn(a.c - s), up(a.c + s))
 
 
@@ -58,22 +109,28 @@ def intersect(i, j):
 
 def deviation(a: Aff, X) -> torch.Tensor:
     """Upper bound of |f(x) - c| over the box, from the node enclosure X (valid for any c)."""
-    d = torch.maximum(up(X[1] - a.c), up(a.c - X[0]))
-    return torch.where(torch.isnan(d), INF, d)
+    d = up(torch.maximum(X[1] - a.c, a.c - X[0]))     # = max(up(.), up(.)): up is monotone
+    return torch.nan_to_num(d, nan=INF, posinf=INF, neginf=-INF)   # NaN -> inf, the rest as is
 
 
 def _fix(c, g, r):
-    bad = ~torch.isfinite(c + r + g.sum(-1))   # any NaN or inf among c, r, g
+    total = c + r + sum_slopes(g)
+    # one reduction first: a finite sum of all of them means every one is finite (an inf or NaN
+    # anywhere makes the sum inf or NaN; an overflow only sends us to the exact test)
+    if torch.isfinite(total.sum()):
+        return Aff(c, g, r)
+    bad = ~torch.isfinite(total)   # any NaN or inf among c, r, g
     if bool(bad.any()):
         c = torch.where(bad, 0.0, c)
-        g = torch.where(bad.unsqueeze(-1), 0.0, g)
+        g = torch.where(_per_form(bad), 0.0, g)
         r = torch.where(bad, INF, r)
     return Aff(c, g, r)
 
 
 def from_interval(X) -> Aff:
+    """A scalar form with no slopes (X: [B] enclosures)."""
     m, r = mid_rad(X[0], X[1])
-    return Aff(m, torch.zeros(m.shape + (0,), dtype=m.dtype), r)
+    return Aff(m, torch.zeros((m.shape[0], 0), dtype=m.dtype), r)
 
 
 def a_add(a: Aff, b: Aff, h) -> Aff:
@@ -88,30 +145,30 @@ def a_neg(a: Aff) -> Aff:
 
 def a_mul(a: Aff, b: Aff, Xa, Xb, h) -> Aff:
     c = a.c * b.c
-    ga, gb = a.c.unsqueeze(-1) * b.g, b.c.unsqueeze(-1) * a.g
+    ga, gb = _per_form(a.c) * b.g, _per_form(b.c) * a.g
     g = ga + gb
     Da, Db = deviation(a, Xa), deviation(b, Xb)
-    rnd = 2 * GAM * (c.abs() + ((ga.abs() + gb.abs()) * h).sum(-1))
+    rnd = 2 * GAM * (c.abs() + dot_h(ga.abs() + gb.abs(), h))
     r = up_sum(a.c.abs() * b.r + b.c.abs() * a.r + Da * Db + rnd, 4)
     return _fix(c, g, r)
 
 
 def a_scale(a: Aff, w: torch.Tensor, h) -> Aff:
-    """Multiply by an exact float tensor w (broadcast over the leading dims)."""
-    c, g = a.c * w, a.g * w.unsqueeze(-1)
+    """Multiply a vector form by an exact float tensor w [H] (one factor per value)."""
+    c, g = a.c * w, a.g * w
     r = up_sum(a.r * w.abs() + GAM * _mag(c, g, h), 2)
     return _fix(c, g, r)
 
 
 def a_linear(W: torch.Tensor, b: torch.Tensor | None, a: Aff, h) -> Aff:
-    """z = W x + b for a vector form a (c [B, m], g [B, m, n], r [B, m]); W exact [H, m]."""
+    """z = W x + b for a vector form a (c [B, m], g [B, n, m], r [B, m]); W exact [H, m]."""
     m = W.shape[1]
     aW = W.abs()
     c = a.c @ W.T + (b if b is not None else 0.0)
-    g = torch.einsum("bjn,ij->bin", a.g, W)
+    g = a.g @ W.T
     magc = a.c.abs() @ aW.T + (b.abs() if b is not None else 0.0)
-    magg = torch.einsum("bjn,ij->bin", a.g.abs(), aW)
-    rnd = 2.0 * (m + 2) * U * (magc + (magg * h).sum(-1))
+    magg = a.g.abs() @ aW.T
+    rnd = 2.0 * (m + 2) * U * (magc + dot_h(magg, h))
     r = up_sum(a.r @ aW.T + rnd, m + 2)
     return _fix(c, g, r)
 
@@ -120,9 +177,9 @@ def a_unary(a: Aff, Xa, phi_c_lo, phi_c_hi, dlo, dhi, h) -> Aff:
     """Mean-value form: phi(c) in [phi_c_lo, phi_c_hi], phi' in [dlo, dhi] over hull(Xa, c)."""
     c0, pr = mid_rad(phi_c_lo, phi_c_hi)
     dm, dr = mid_rad(dlo, dhi)
-    g = dm.unsqueeze(-1) * a.g
+    g = _per_form(dm) * a.g
     D = deviation(a, Xa)
-    r = up_sum(pr + dm.abs() * a.r + dr * D + GAM * (g.abs() * h).sum(-1), 4)
+    r = up_sum(pr + dm.abs() * a.r + dr * D + GAM * dot_h(g.abs(), h), 4)
     return _fix(c0, g, r)
 
 
@@ -203,20 +260,34 @@ def a_tanh_sech2(z: Aff, Xz, h) -> tuple[Aff, Aff]:
     return t, s
 
 
-def a_mlp(layers, x: Aff, st: dict, h) -> dict:
-    """Affine forward/backward pass of a tanh MLP, intersecting with the interval states ``st``."""
+def a_tanh(z: Aff, Xz, h) -> Aff:
+    """The mean-value form of tanh(z) alone (the same form as a_tanh_sech2's first)."""
+    Hx = hull_with_center(z, Xz)
+    tc = iv.i_tanh((z.c, z.c))
+    sH = iv.i_sech2_from_tanh(iv.i_tanh(Hx))
+    return a_unary(z, Xz, tc[0], tc[1], sH[0], sH[1], h)
+
+
+def a_mlp(layers, x: Aff, st: dict, h, need_grad: bool = True) -> dict:
+    """Affine forward/backward pass of a tanh MLP, intersecting with the interval states ``st``.
+    ``need_grad`` False: the forward pass alone (the result has V only)."""
     hidden, (WL, bL) = layers[:-1], layers[-1]
-    hv = h.unsqueeze(1)                              # [B, 1, n] for vector forms
+    hv = vector_h(h)
     out = {"s": [], "Xs": []}
     a = x
     for k, (W, b) in enumerate(hidden):
         z = a_linear(W, b, a, hv)
         Xz = intersect(st["z"][k] if st else None, a_range(z, hv))
+        if not need_grad:
+            a = a_tanh(z, Xz, hv)
+            continue
         t, s = a_tanh_sech2(z, Xz, hv)
         out["s"].append(s)
         out["Xs"].append(intersect(st["s"][k] if st else None, a_range(s, hv)))
         a = t
     V = a_linear(WL, bL, a, hv)
+    if not need_grad:
+        return {"V": V}
     L = len(hidden)
     d = a_scale(out["s"][L - 1], WL[0], hv)
     for k in range(L - 2, -1, -1):
@@ -229,8 +300,8 @@ def a_mlp(layers, x: Aff, st: dict, h) -> dict:
 
 def a_push_forward(layers, state: dict, t: Aff, h) -> Aff:
     """grad V . t as the direction pushed forward: u_0 = t, u_k = s_k * (W_k u_(k-1)), W_L u_L
-    (``state``: a_mlp's result for the same boxes; t: c [B, n], g [B, n, n], r [B, n])."""
-    hv = h.unsqueeze(1)
+    (``state``: a_mlp's result for the same boxes; t: a vector form of the n directions)."""
+    hv = vector_h(h)
     u = t
     for k, (W, _b) in enumerate(layers[:-1]):
         w = a_linear(W, None, u, hv)
@@ -257,13 +328,13 @@ def a_mlp_dir(layers, state: dict, t: Aff, Xt, Xgrad, h) -> tuple[Aff, tuple]:
     fwd, acc = a_push_forward(layers, state, t, h), a_partials_dot(state, t, Xt, Xgrad, h)
     rf, ra = a_range(fwd, h), a_range(acc, h)
     use_fwd = (rf[1] - rf[0]) < (ra[1] - ra[0])
-    form = Aff(torch.where(use_fwd, fwd.c, acc.c), torch.where(use_fwd.unsqueeze(-1), fwd.g, acc.g),
+    form = Aff(torch.where(use_fwd, fwd.c, acc.c), torch.where(_per_form(use_fwd), fwd.g, acc.g),
                torch.where(use_fwd, fwd.r, acc.r))
     return form, intersect(rf, ra)
 
 
 def _pick(a: Aff, k: int) -> Aff:
-    return Aff(a.c[:, k], a.g[:, k, :], a.r[:, k])
+    return Aff(a.c[:, k], a.g[:, :, k], a.r[:, k])
 
 
 def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int], forms_out: list | None = None):
@@ -304,13 +375,12 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
             pos, neg = Xa[0] >= 0, Xa[1] <= 0
             fb = from_interval(iv.i_abs(Xa))
             fb = Aff(fb.c, torch.zeros((B, n), dtype=lo.dtype), fb.r)
-            sel = lambda p, q, r_: torch.where(pos.unsqueeze(-1) if p.dim() == 2 else pos, p,
-                                               torch.where(neg.unsqueeze(-1) if p.dim() == 2 else neg, q, r_))
+            sel = lambda p, q, r_: torch.where(_per_form(pos) if p.dim() == 2 else pos, p,
+                                               torch.where(_per_form(neg) if p.dim() == 2 else neg, q, r_))
             f = Aff(sel(fa.c, -fa.c, fb.c), sel(fa.g, -fa.g, fb.g), sel(fa.r, fa.r, fb.r))
         elif op == "mlp":
-            x = Aff(torch.stack([forms[j].c for j in A], 1), torch.stack([forms[j].g for j in A], 1),
-                    torch.stack([forms[j].r for j in A], 1))
-            mstates[i] = a_mlp(weights[i], x, istates.get(i), h)
+            x = stack_forms([forms[j] for j in A])
+            mstates[i] = a_mlp(weights[i], x, istates.get(i), h, prog.grad_used(i))
             forms.append(None), X.append(None)
             continue
         elif op == "mlp_out":
@@ -319,11 +389,10 @@ def eval_affine(prog: Program, weights, lo, hi, ivals, istates, want: list[int],
         elif op == "mlp_dir":
             stt = mstates[A[0]]
             dirs = A[1:]
-            t = Aff(torch.stack([forms[j].c for j in dirs], 1), torch.stack([forms[j].g for j in dirs], 1),
-                    torch.stack([forms[j].r for j in dirs], 1))
+            t = stack_forms([forms[j] for j in dirs])
             Xt = (torch.stack([X[j][0] for j in dirs], 1), torch.stack([X[j][1] for j in dirs], 1))
             ist = istates.get(A[0])
-            Xg = intersect(ist["grad"] if ist else None, a_range(stt["grad"], h.unsqueeze(1)))
+            Xg = intersect(ist["grad"] if ist else None, a_range(stt["grad"], vector_h(h)))
             f, Xd = a_mlp_dir(weights[A[0]], stt, t, Xt, Xg, h)
             forms.append(f)
             X.append(intersect(ivals[i], Xd))  # Xd already lies in the range of f

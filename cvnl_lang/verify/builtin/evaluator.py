@@ -90,7 +90,13 @@ class Evaluator:
         idx = torch.nonzero(todo).squeeze(1)
         self.interval_closed = lo.shape[0] - idx.numel()
         slope = torch.zeros_like(lo)
-        if idx.numel():
+        if idx.numel() == lo.shape[0]:    # every box refined: no sub-batch to gather and scatter
+            forms: list = []
+            outs = _sanitized(affine.eval_affine(self.prog, self.weights, lo, hi, vals, states,
+                                                 self.prog.outputs, forms))
+            slope = forms[0].g
+            miss = self._miss(outs[1:], lo.shape[0])
+        elif idx.numel():
             forms: list = []
             sub_vals = [None if v is None else (v[0][idx], v[1][idx]) for v in vals]
             sub_states = {k: _index_state(st, idx) for k, st in states.items()}

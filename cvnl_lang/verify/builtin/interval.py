@@ -31,11 +31,12 @@ def i_neg(a):
 
 
 def i_mul(a, b):
-    p = torch.stack([a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]])
-    lo, hi = sanitize(dn(p.min(0).values), up(p.max(0).values))
-    if torch.isnan(p).any():
-        bad = torch.isnan(p).any(0)
-        lo, hi = torch.where(bad, -INF, lo), torch.where(bad, INF, hi)
+    p00, p01, p10, p11 = a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]
+    # torch.minimum/maximum propagate NaN: a NaN product (0 * inf) makes both ends NaN, which
+    # sanitize turns into the whole line
+    pmin = torch.minimum(torch.minimum(p00, p01), torch.minimum(p10, p11))
+    pmax = torch.maximum(torch.maximum(p00, p01), torch.maximum(p10, p11))
+    lo, hi = sanitize(dn(pmin), up(pmax))
     both_nonneg = (a[0] >= 0) & (b[0] >= 0)
     return torch.where(both_nonneg, lo.clamp(min=0.0), lo), hi
 
@@ -56,7 +57,8 @@ def i_powi(a, n: int):
         pl, ph = torch.pow(lo, n), torch.pow(hi, n)
         return sanitize(dn(pl - _pow_pad(pl, n)), up(ph + _pow_pad(ph, n)))
     alo, ahi = lo.abs(), hi.abs()
-    mn = torch.where((lo <= 0) & (hi >= 0), torch.zeros_like(lo), torch.minimum(alo, ahi))
+    # the smallest |x| on [lo, hi] is max(lo, -hi, 0): lo (lo >= 0), -hi (hi <= 0), else 0
+    mn = torch.maximum(lo, -hi).clamp(min=0.0)
     mx = torch.maximum(alo, ahi)
     pl, ph = torch.pow(mn, n), torch.pow(mx, n)
     return sanitize(dn(pl - _pow_pad(pl, n)).clamp(min=0.0), up(ph + _pow_pad(ph, n)))
@@ -71,11 +73,13 @@ def i_inv(a):
 
 def i_monotone(a, fn, lo_clamp=None, hi_clamp=None, domain_lo=None, strict=False):
     lo, hi = a
-    rlo, rhi = lib_dn(fn(lo)), lib_up(fn(hi))
-    if lo_clamp is not None:
-        rlo, rhi = rlo.clamp(min=lo_clamp), rhi.clamp(min=lo_clamp)
-    if hi_clamp is not None:
-        rlo, rhi = rlo.clamp(max=hi_clamp), rhi.clamp(max=hi_clamp)
+    if lo is hi:        # a point: the library function once
+        v = fn(lo)
+        rlo, rhi = lib_dn(v), lib_up(v)
+    else:
+        rlo, rhi = lib_dn(fn(lo)), lib_up(fn(hi))
+    if lo_clamp is not None or hi_clamp is not None:   # one clamp is the same as both in turn
+        rlo, rhi = rlo.clamp(min=lo_clamp, max=hi_clamp), rhi.clamp(min=lo_clamp, max=hi_clamp)
     if domain_lo is not None:   # outside the domain anywhere in the box: no enclosure
         bad = (lo <= domain_lo) if strict else (lo < domain_lo)
         rlo, rhi = torch.where(bad, -INF, rlo), torch.where(bad, INF, rhi)
@@ -169,8 +173,9 @@ def i_linear(W: torch.Tensor, b: torch.Tensor | None, x):
     return sanitize(dn(zc - zr), up(zc + zr))
 
 
-def i_mlp(nf_weights, x):
-    """Forward and backward interval pass of a tanh MLP; returns the per-layer state."""
+def i_mlp(nf_weights, x, need_grad: bool = True):
+    """Forward and backward interval pass of a tanh MLP; returns the per-layer state.
+    ``need_grad`` False: the forward pass alone (state z, t and V; no s, q, d or grad)."""
     layers = nf_weights
     hidden, (WL, bL) = layers[:-1], layers[-1]
     st = {"z": [], "t": [], "s": [], "q": [], "d": []}
@@ -178,9 +183,13 @@ def i_mlp(nf_weights, x):
     for W, b in hidden:
         z = i_linear(W, b, a)
         t = i_tanh(z)
-        st["z"].append(z), st["t"].append(t), st["s"].append(i_sech2_from_tanh(t))
+        st["z"].append(z), st["t"].append(t)
+        if need_grad:
+            st["s"].append(i_sech2_from_tanh(t))
         a = t
     st["V"] = i_linear(WL, bL, a)
+    if not need_grad:
+        return st
     L = len(hidden)
     st["q"], st["d"] = [None] * L, [None] * L
     q = None
@@ -246,7 +255,7 @@ def eval_intervals(prog: Program, weights, lo: torch.Tensor, hi: torch.Tensor):
             v = UNARY_I[op](vals[nd.args[0]])
         elif op == "mlp":
             x = (torch.stack([vals[j][0] for j in nd.args], 1), torch.stack([vals[j][1] for j in nd.args], 1))
-            states[i] = i_mlp(weights[i], x)
+            states[i] = i_mlp(weights[i], x, prog.grad_used(i))
             v = None
         elif op == "mlp_out":
             st = states[nd.args[0]]

@@ -14,8 +14,9 @@ from cvnl_lang import functions
 _UNARY = {"neg": torch.neg, "inv": torch.reciprocal, **{f.name: getattr(torch, f.torch) for f in functions.TABLE}}
 
 
-def _mlp(layers, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Value [B] and gradient [B, n] of a tanh MLP with a linear one-output final layer."""
+def _mlp(layers, x: torch.Tensor, need_grad: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Value [B] and gradient [B, n] (None unless ``need_grad``) of a tanh MLP with a linear
+    one-output final layer."""
     acts = []
     h = x
     for W, b in layers[:-1]:
@@ -23,6 +24,8 @@ def _mlp(layers, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         acts.append(h)
     WL, bL = layers[-1]
     v = (h @ WL.T + bL)[:, 0]
+    if not need_grad:
+        return v, None
     g = WL[0].expand(x.shape[0], WL.shape[1])
     for (W, _b), a in zip(reversed(layers[:-1]), reversed(acts)):
         g = (g * (1.0 - a * a)) @ W
@@ -48,7 +51,7 @@ def point_estimates(prog, weights, pts: torch.Tensor) -> list[torch.Tensor]:
         elif op in _UNARY:
             v = _UNARY[op](vals[nd.args[0]])
         elif op == "mlp":
-            mlps[i] = _mlp(weights[i], torch.stack([vals[j] for j in nd.args], 1))
+            mlps[i] = _mlp(weights[i], torch.stack([vals[j] for j in nd.args], 1), prog.grad_used(i))
             v = None
         elif op == "mlp_out":
             value, grad = mlps[nd.args[0]]

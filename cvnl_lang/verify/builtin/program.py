@@ -51,6 +51,12 @@ class Program:
     def n_vars(self) -> int:
         return len(self.variables)
 
+    def grad_used(self, mlp_node: int) -> bool:
+        """Does any node read the network's gradient (a partial or a directional derivative)?
+        When none does, the evaluators skip the network's backward pass."""
+        return any((nd.op == "mlp_out" and nd.data != 0 or nd.op == "mlp_dir") and nd.args[0] == mlp_node
+                   for nd in self.nodes)
+
 
 def fraction_enclosure(q: Fraction) -> tuple[float, float]:
     """The tightest float64 interval containing the exact rational q."""

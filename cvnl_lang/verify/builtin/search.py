@@ -15,6 +15,7 @@ from cvnl_lang.verify.contract import Status
 from .leaf_certificate import make_certificate
 from .confirm import confirmed_witness, confirms_violation
 from .evaluator import Evaluator
+from .malloc import keep_freed_memory
 
 
 # candidate witnesses per sup batch evaluated rigorously, after a plain-float screen of all of them
@@ -96,6 +97,7 @@ class SupResult:
 def _setup(options: VerifierOptions | None) -> VerifierOptions:
     options = options or VerifierOptions()
     torch.set_num_threads(max(1, options.threads))
+    keep_freed_memory()
     return options
 
 
