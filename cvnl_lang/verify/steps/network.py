@@ -266,8 +266,8 @@ def _room(piece: Piece, position) -> float:
 
 def edge_slack(structure, pieces: list, failures: list) -> dict | None:
     """{(a, b): (s_a, s_b)} for edge decreases in z that fail on their grids: each edge needs
-    k_e = the grid's largest E_e(z) / z² times the margin, and its two nodes share it in proportion
-    to the room their decreases have (``_room``); None when anything else fails (a node piece, an
+    k_e = the grid's largest E_e(z) / z² times the margin, and its two nodes share it within the room
+    their decreases have (``_room``, ``_share``); None when anything else fails (a node piece, an
     edge piece not in z alone) or the nodes have no room: slack cannot mend those."""
     need = {}
     for piece, _ in failures:
@@ -291,14 +291,34 @@ def edge_slack(structure, pieces: list, failures: list) -> dict | None:
                 room[n] = _room(node_piece[n], q) if q in node_piece[n].variables else 0.0
     if any(not (room[n] > 0) for n in room):
         return None
-    out = {}
-    for (a, b), k in need.items():
-        # s_a = k (1 + r), s_b = k (1 + 1 / r) gives exactly k; r = room_a / room_b puts more on the roomier
-        r = room[a] / room[b]
-        s_a = Fraction(k * (1 + r)).limit_denominator(10 ** 6) + Fraction(1, 10 ** 6)
-        s_b = Fraction(k * (1 + 1 / r)).limit_denominator(10 ** 6) + Fraction(1, 10 ** 6)
-        out[(a, b)] = (s_a, s_b)
-    return out
+    return _share(need, room)
+
+
+ROOM_USE = 0.9        # the share of a node's room its edges' slacks may take (the grid misses some)
+PRICE_ROUNDS = 60
+
+
+def _share(need: dict, room: dict) -> dict | None:
+    """Split each edge's k_e into s_a = k (1 + r), s_b = k (1 + 1 / r) (which covers exactly k) so
+    that no node pays more than ROOM_USE of its room: prices p_n, r = sqrt(p_b / p_a) minimises
+    p_a s_a + p_b s_b per edge, and an overloaded node's price rises until none is (None: no split
+    found)."""
+    price = {n: 1.0 / room[n] for n in room}
+    for _ in range(PRICE_ROUNDS):
+        split = {}
+        paid = {n: 0.0 for n in room}
+        for (a, b), k in need.items():
+            r = math.sqrt(price[b] / price[a])
+            split[(a, b)] = (k * (1 + r), k * (1 + 1 / r))
+            paid[a] += split[(a, b)][0]
+            paid[b] += split[(a, b)][1]
+        load = {n: paid[n] / (ROOM_USE * room[n]) for n in room}
+        if max(load.values()) <= 1:
+            return {e: tuple(Fraction(x).limit_denominator(10 ** 6) + Fraction(1, 10 ** 6) for x in sa_sb)
+                    for e, sa_sb in split.items()}
+        for n in room:
+            price[n] *= max(load[n], 0.5) ** 2
+    return None
 
 
 def face_estimate(S, variables, box) -> float:
