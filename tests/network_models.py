@@ -74,3 +74,18 @@ def verify_strong3(tmp_path):
     out = tmp_path / "out"
     assert main(["verify", str(model), "-o", str(out), "--no-estimates", "--no-plots"]) == 0
     return json.loads((out / "certificate.json").read_text()), json.loads((out / "report.json").read_text()), out
+
+
+def certified_V(cert):
+    """(states, V, post-fault IR, its field) of a network certificate: V = Σ S_i + Σ U_e as the
+    certificate states them, in the model's state symbols (for independent sampling checks)."""
+    from cvnl_lang.compiler.ir import SystemIR
+    from cvnl_lang.verify.arb.serialize import expr_from_json
+    from cvnl_lang.verify.simulate import network_field
+    nc = cert["network_certificate"]
+    post = SystemIR.from_json(cert["model"])
+    syms, field = network_field(post)
+    names = [str(s) for s in syms]
+    V = sum(expr_from_json(nc["storages"][n], variables=names, arities={}) for n in nc["storages"])
+    V += sum(expr_from_json(e["storage"], variables=names, arities={}) for e in nc["edges"])
+    return syms, V, post, field

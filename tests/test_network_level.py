@@ -15,19 +15,15 @@ import pytest
 import sympy as sp
 
 from cvnl_lang.compiler.ir import SystemIR
-from cvnl_lang.verify.arb.serialize import expr_from_json
 from cvnl_lang.verify.check import check_certificate
 from cvnl_lang.verify.simulate import network_field
 from cvnl_lang.verify.steps.fault import comparison_time
 
+from network_models import certified_V
+
 
 def _V(cert):
-    nc = cert["network_certificate"]
-    post = SystemIR.from_json(cert["model"])
-    syms, _ = network_field(post)
-    names = [str(s) for s in syms]
-    V = sum(expr_from_json(nc["storages"][n], variables=names, arities={}) for n in nc["storages"])
-    V += sum(expr_from_json(e["storage"], variables=names, arities={}) for e in nc["edges"])
+    syms, V, post, _ = certified_V(cert)
     return syms, sp.lambdify(syms, V, "numpy"), post
 
 

@@ -15,10 +15,9 @@ import pytest
 import sympy as sp
 
 from cvnl_lang.cli import main
-from cvnl_lang.compiler.ir import SystemIR
-from cvnl_lang.verify.arb.serialize import expr_from_json
 from cvnl_lang.verify.check import check_certificate
-from cvnl_lang.verify.simulate import network_field
+
+from network_models import certified_V
 
 TWO = """
 network two {
@@ -70,11 +69,7 @@ def test_the_edge_borrows_decrease_and_the_whole_domain_is_kept(two, monkeypatch
 def test_v_decreases_on_the_set_whatever_the_split(two):
     cert, _, _ = two
     nc = cert["network_certificate"]
-    post = SystemIR.from_json(cert["model"])
-    syms, field = network_field(post)
-    names = [str(s) for s in syms]
-    V = sum(expr_from_json(nc["storages"][n], variables=names, arities={}) for n in nc["storages"])
-    V += sum(expr_from_json(e["storage"], variables=names, arities={}) for e in nc["edges"])
+    syms, V, _, field = certified_V(cert)
     grad = sp.lambdify(syms, [sp.diff(V, s) for s in syms], "numpy")
     Vf = sp.lambdify(syms, V, "numpy")
     lo = np.array([float(Fraction(nc["boxes"][str(s).split(".")[0]][str(s).split(".")[1]][0])) for s in syms])

@@ -20,49 +20,16 @@ POST_T = 40.0
 COARSE = 20            # clearing times per coarse step (20 ms)
 
 
-SETTLE_EVERY = 25      # RK4 steps between the checks whether a post-fault trajectory entered R
-
-
-def _integrate(post, X0, inside=None, T=POST_T, dt=0.01, tol=1e-2, blowup=1e3) -> np.ndarray:
-    """Which post-fault trajectories from X0 converge: as ``simulate.integrate`` (RK4, |x| < tol at T),
-    except that one which enters the certified set R (``inside``: a test of points) is converged from
-    then on, since R is a certified region of attraction, and is not integrated further."""
-    if inside is None:
-        from cvnl_lang.verify.simulate import integrate
-        return integrate(post, X0, T=T)[0]
-    X = X0.copy()
-    alive = np.ones(len(X), dtype=bool)
-    settled = np.zeros(len(X), dtype=bool)
-    for step in range(int(T / dt)):
-        if step % SETTLE_EVERY == 0:
-            idx = np.flatnonzero(alive)
-            if idx.size == 0:
-                break
-            got = inside(X[idx])
-            settled[idx[got]] = True
-            alive[idx[got]] = False
-        Y = X[alive]
-        k1 = post(Y)
-        k2 = post(Y + 0.5 * dt * k1)
-        k3 = post(Y + 0.5 * dt * k2)
-        k4 = post(Y + dt * k3)
-        X[alive] = Y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        big = ~np.isfinite(X).all(axis=1) | (np.abs(X).max(axis=1) > blowup)
-        alive &= ~big
-    norms = np.linalg.norm(np.nan_to_num(X, nan=np.inf), axis=1)
-    return settled | (norms < tol)
-
-
 def region_test(network, post_ir):
     """A test of points (rows in the post-fault model's state order) for R = {x in D : V(x) <= c},
     0.1% inside its level; None when the network's storages cannot be evaluated here."""
     import sympy as sp
     from cvnl_lang.verify.simulate import network_field
+    from cvnl_lang.verify.steps.fault_enclosure import network_V
     try:
         syms, _ = network_field(post_ir)
-        att, st = network.attempt, network.structure
-        V = sp.lambdify(syms, sp.Add(*[att.faces[n] for n in st.nodes], *[e.storage for e in st.edges]), "numpy")
-        box = {x: r for per in att.boxes.values() for x, r in per.items()}
+        V = sp.lambdify(syms, network_V(network), "numpy")
+        box = {x: r for per in network.attempt.boxes.values() for x, r in per.items()}
         lo = np.array([float(box[x][0]) for x in syms])
         hi = np.array([float(box[x][1]) for x in syms])
     except (AttributeError, KeyError, TypeError, ValueError):
@@ -77,7 +44,7 @@ def region_test(network, post_ir):
 
 
 def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S, inside=None) -> dict:
-    from cvnl_lang.verify.simulate import network_field
+    from cvnl_lang.verify.simulate import integrate, network_field
     t0 = time.perf_counter()
     _, post = network_field(post_ir)
     _, during = network_field(fault_ir)
@@ -97,14 +64,14 @@ def simulated_cct(post_ir, fault_ir, horizon_s: float = HORIZON_S, inside=None) 
     # coarse, then fine: the post-fault system from every COARSE-th clearing time, then from each one in
     # the window before the first coarse failure (a 20th of the trajectories for the same 1 ms answer)
     coarse = np.arange(0, len(X), COARSE)
-    converged = _integrate(post, X[coarse], inside)
+    converged, _ = integrate(post, X[coarse], T=POST_T, settled=inside)
     lost = np.flatnonzero(~converged)
     if lost.size == 0:
         cct = None
     else:
         hi = coarse[lost[0]]
         window = np.arange(max(0, hi - COARSE + 1), hi + 1)
-        fine = _integrate(post, X[window], inside)
+        fine, _ = integrate(post, X[window], T=POST_T, settled=inside)
         cct = float(window[np.flatnonzero(~fine)[0]] * FAULT_DT)
     return {"cct_simulated_s": cct, "grid_s": FAULT_DT, "horizon_s": horizon_s,
             "note": None if cct is not None else f"every clearing time up to {horizon_s:g} s converged",

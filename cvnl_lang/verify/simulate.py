@@ -144,10 +144,24 @@ def sample_region(ir, region: dict, n: int, rng, inside: bool = True, max_tries:
     return X
 
 
-def integrate(field, X0, T=40.0, dt=0.01, tol=1e-2, blowup=1e3):
+SETTLE_EVERY = 25      # RK4 steps between the ``settled`` tests
+
+
+def integrate(field, X0, T=40.0, dt=0.01, tol=1e-2, blowup=1e3, settled=None):
+    """RK4 from the rows of X0: (converged, final norms), converged = |x| < tol at T. ``settled``
+    (a test of points): a trajectory it accepts counts as converged from then on (a certified region
+    of attraction, say) and is not integrated further; its norm is reported as 0."""
     X = X0.copy()
     alive = np.ones(X.shape[0], dtype=bool)
-    for _ in range(int(T / dt)):
+    done = np.zeros(X.shape[0], dtype=bool)
+    for step in range(int(T / dt)):
+        if settled is not None and step % SETTLE_EVERY == 0:
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            got = idx[settled(X[idx])]
+            done[got] = True
+            alive[got] = False
         Y = X[alive]
         k1 = field(Y)
         k2 = field(Y + 0.5 * dt * k1)
@@ -156,8 +170,8 @@ def integrate(field, X0, T=40.0, dt=0.01, tol=1e-2, blowup=1e3):
         X[alive] = Y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         big = ~np.isfinite(X).all(axis=1) | (np.abs(X).max(axis=1) > blowup)
         alive &= ~big
-    norms = np.linalg.norm(np.nan_to_num(X, nan=np.inf), axis=1)
-    return norms < tol, norms
+    norms = np.where(done, 0.0, np.linalg.norm(np.nan_to_num(X, nan=np.inf), axis=1))
+    return done | (norms < tol), norms
 
 
 # the network form's "just outside": {x in D : c < V(x) <= NETWORK_OUTSIDE_FACTOR c}
