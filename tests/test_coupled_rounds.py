@@ -170,3 +170,19 @@ def test_cvnlc_run_takes_the_models_rounds_unless_told(tmp_path, capsys):
     assert run_command._rounds(argparse.Namespace(coupling_rounds=1, weights="nets"), ir) == 1
     assert main(["run", str(tmp_path / "pend.net"), "-o", str(tmp_path / "o"), "--coupling-rounds", "-1"]) == EXIT_MODEL
     assert "between 0 and 20" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def _round(k, area, neural, result="certified"):
+    return coupled.RoundResult(k, area, result, 0, None, neural_area=neural)
+
+
+def test_rounds_go_on_while_the_area_or_the_nets_own_area_grows():
+    # the quadratic region (33.8) stays the larger one while the nets' own region grows: go on
+    assert coupled.go_on([_round(0, 33.8, 29.9), _round(1, 33.8, 31.3)], 0.01)
+    # neither grows by 1%
+    assert not coupled.go_on([_round(0, 33.8, 29.9), _round(1, 33.8, 31.3), _round(2, 33.8, 31.4)], 0.01)
+    # the area grows (the nets are the region)
+    assert coupled.go_on([_round(0, 78.7, 78.7), _round(1, 103.3, 103.3)], 0.01)
+    # an uncertified round ends the rounds; so does a round with no neural reach at all
+    assert not coupled.go_on([_round(0, 10.0, 5.0), _round(1, 12.0, 12.0, result="unknown")], 0.01)
+    assert not coupled.go_on([_round(0, 10.0, 0.0), _round(1, 10.0, 0.0)], 0.01)

@@ -72,6 +72,41 @@ def test_cubic_compositional_limit_matches_the_closed_form():
         assert r["limit"]["value"] <= r["isolated"]["value"] + cell
 
 
+WEAK = ROOT / "tests" / "data" / "truth" / "weak_pendulums.net"
+
+
+def test_weak_couplings_leave_the_limit_near_the_isolated_regions():
+    """Lightly damped pendulums (decay rate 0.14, the horizon clipped at 40 below 10 / rate) with
+    couplings a twelfth of their restoring force: the worst inputs keep each ringing at about
+    0.05 / 0.28 for half the horizon; once they stop it converges, and the limit must stay near the
+    isolated region within the box (the horizon's rest alone was too short: the limit was 0.48 of
+    11.76). The limit's trajectories never leave the box (a certified set is invariant in it), so
+    it is measured against the isolated region of points that converge without leaving the box:
+    7.236 by an independent simulation (RK4, dt 0.01, T = 80, a 301 x 301 grid of the box), against
+    11.76 when trajectories may leave the box up to three times its size (the isolated estimate)."""
+    est = _estimate(WEAK)
+    h = (_cell(61, -1.5, 1.5), _cell(61, -3, 3))
+    in_box = 7.236
+    for n in ("A", "B"):
+        r = est["subsystems"][n]
+        iso, lim = r["isolated"]["value"], r["limit"]["value"]
+        assert iso == pytest.approx(11.76, abs=0.3)
+        assert lim >= 0.95 * in_box
+        assert lim <= in_box + 2 * (3 * 2 * h[1] + 6 * 2 * h[0])   # a cell along the edges of the limit grid
+        assert r["limit"]["settled"]
+
+
+@pytest.mark.slow   # about 6 s: a whole verification
+def test_the_limit_is_not_below_the_certified_regions_of_a_weak_network(tmp_path):
+    out = tmp_path / "weak"
+    assert main(["verify", str(WEAK), "-o", str(out), "--no-plots"]) == 0
+    te = json.loads((out / "report.json").read_text())["truth_estimates"]
+    for n in ("A", "B"):
+        r = te["subsystems"][n]
+        assert r["certified"] > 1.0   # certified, so the comparison says something
+        assert r["limit"]["value"] >= r["certified"]
+
+
 def test_failures_are_notes_not_errors():
     ir = load_ir(TOY2)
     der = derive(ir)

@@ -17,11 +17,13 @@ Per subsystem i, on node grids of its domain box:
   each step among sampled points of R_j: the extremes of each state the coupling reads, the
   origin and a few random points, the one that most increases x^T P_i x), stay within the
   escape box for the first half of the horizon and then, inputs off (the neighbours have
-  converged), converge. The map R -> R(R) is antitone (larger neighbours give smaller robust
-  sets), so its Jacobi iterates from the isolated regions alternate; R ∩ R(R) is always
-  self-consistent (each factor robust against the others), and the report gives the last of
-  these when the areas settle (< AREA_TOL), the iterates repeat (a 2-cycle), or after ROUNDS
-  rounds. 3-D subsystems get the isolated estimate only; above 3-D, a note.
+  converged), converge: pass the isolated test, over its whole horizon, from where they are
+  (only the horizon's rest would be too short for a slowly decaying subsystem). The map
+  R -> R(R) is antitone (larger neighbours give smaller robust sets), so its Jacobi iterates
+  from the isolated regions alternate; R ∩ R(R) is always self-consistent (each factor robust
+  against the others), and the report gives the last of these when the areas settle
+  (< AREA_TOL), the iterates repeat (a 2-cycle), or after ROUNDS rounds. 3-D subsystems get
+  the isolated estimate only; above 3-D, a note.
 
 Fields and couplings are the derivation's sympy objects (never user text), lambdified.
 """
@@ -38,6 +40,9 @@ FULL_GRID = 10                    # in larger networks 2-D and 3-D grids are coa
 MIN_SIDE = {2: 31, 3: 15}         # estimate's time (the benchmarks' too) stays about that of ten
 LIMIT_STRIDE = {1: 4, 2: 2}       # the limit uses every k-th node of that grid
 ESCAPE = 3.0
+# The limit's trajectories must stay in the box itself: a certified set lies in its subsystem's box
+# and is invariant, so a point whose (disturbed) trajectory leaves the box is in no certificate.
+LIMIT_ESCAPE = 1.0
 CAPTURE = 1e-2
 DT = 0.05
 HORIZON = (10.0, 40.0)            # clipped 10 / (slowest linear decay rate)
@@ -57,8 +62,10 @@ LIMIT_METHOD = ("simulation estimate (not certified): Jacobi value iteration fro
                 "estimates; a node is in R_i if, under bang-bang worst inputs (at each step the "
                 "sampled neighbour state of R_j that most increases x^T P_i x; samples: extremes "
                 "of each state the coupling reads, the origin, {rs} random points) for the first "
-                "half of the horizon and none after, it converges; reported: R ∩ R(R) (each "
-                "factor robust against the others) when the areas settle (< {tol:.0%}), the "
+                "half of the horizon and none after, it converges (the isolated test, whole "
+                "horizon, from its state then), never leaving its box (a certified set lies in "
+                "the box and is invariant); reported: R ∩ R(R) (each factor robust against "
+                "the others) when the areas settle (< {tol:.0%}), the "
                 "iterates repeat, or after {rounds} rounds")
 
 
@@ -108,16 +115,16 @@ class _Sub:
             k4 = f(Y + dt * k3) + w
         return Y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-    def escaped(self, Y):
-        """Rows outside the escape box, or not finite (a NaN compares false)."""
+    def escaped(self, Y, escape=ESCAPE):
+        """Rows outside the box scaled by ``escape``, or not finite (a NaN compares false)."""
         with np.errstate(invalid="ignore"):
-            return ~(np.max(np.abs((Y - self.centre) * self.inv_half), axis=1) <= ESCAPE)
+            return ~(np.max(np.abs((Y - self.centre) * self.inv_half), axis=1) <= escape)
 
-    def converges(self, X0, steps=None):
-        """Which rows of X0 converge with the couplings off (integration stops per point as soon
-        as it is captured or escapes)."""
+    def converges(self, X0, steps=None, escape=ESCAPE):
+        """Which rows of X0 converge with the couplings off, never leaving the box scaled by
+        ``escape`` (integration stops per point as soon as it is captured or escapes)."""
         out = np.zeros(X0.shape[0], dtype=bool)
-        act = np.flatnonzero(~self.escaped(X0))
+        act = np.flatnonzero(~self.escaped(X0, escape))
         X = X0[act]
         with np.errstate(all="ignore"):
             for k in range(self.steps if steps is None else steps):
@@ -126,19 +133,20 @@ class _Sub:
                 if k % CHECK == 0:
                     caught = np.einsum("ij,ij->i", X, X) < self.capture ** 2
                     out[act[caught]] = True
-                    keep = ~caught & ~self.escaped(X)
+                    keep = ~caught & ~self.escaped(X, escape)
                     X, act = X[keep], act[keep]
                 X = self.rk4(X)
-            keep = ~self.escaped(X)
+            keep = ~self.escaped(X, escape)
             X, act = X[keep], act[keep]
             if act.size:
                 out[act[np.einsum("ij,ij->i", X, X) < self.capture ** 2]] = True
         return out
 
-    def converges_disturbed(self, X0, sources):
-        """Which rows of X0 converge under the worst sampled inputs for the first half of the
-        horizon, then none; sources: [(G(Xi, Xj) -> inputs, samples of x_j (K, d_j))]."""
-        alive = ~self.escaped(X0)
+    def converges_disturbed(self, X0, sources, escape=LIMIT_ESCAPE):
+        """Which rows of X0 stay in the box scaled by ``escape`` under the worst sampled inputs for
+        the first half of the horizon and then, inputs off, converge (the isolated test from where
+        they are); sources: [(G(Xi, Xj) -> inputs, samples of x_j (K, d_j))]."""
+        alive = ~self.escaped(X0, escape)
         X = X0.copy()
         half = self.steps // 2
         with np.errstate(all="ignore"):
@@ -157,11 +165,17 @@ class _Sub:
                 Y = self.rk4(Y, w)
                 X[idx] = Y
                 if k % CHECK == CHECK - 1:
-                    alive[idx] = ~self.escaped(Y)
+                    alive[idx] = ~self.escaped(Y, escape)
         out = np.zeros(X0.shape[0], dtype=bool)
         idx = np.flatnonzero(alive)
-        if idx.size:  # converges() drops any that escaped since the last check
-            out[idx] = self.converges(X[idx], self.steps - half)
+        # Inputs off, the end state must pass the isolated test itself, over its whole horizon.
+        # Only the horizon's rest (steps - half) is too short where the decay is slow (the horizon
+        # is clipped at HORIZON[1]): the worst inputs keep a lightly damped state ringing at an
+        # amplitude of about |input| / damping, which then decays too little to reach the capture
+        # ball in time, and even a tiny coupling emptied R_i (a swing machine with w/m = 0.05: 0.02
+        # of an isolated 12.08). converges() drops any that escaped since the last check.
+        if idx.size:
+            out[idx] = self.converges(X[idx], escape=escape)
         return out
 
 
@@ -312,9 +326,12 @@ def _limit(ctx, names, subs, iso, out, t0: float) -> None:
         sub_axes = [a[::k] for a in axes]
         shape = tuple(len(a) for a in axes)
         sl = tuple(slice(None, None, k) for _ in axes)
-        m = mask.reshape(shape)[sl].ravel()
+        m = mask.reshape(shape)[sl].ravel().copy()  # the isolated mask may be a twin's
         mesh = np.meshgrid(*sub_axes, indexing="ij")
-        lim[n] = (sub_axes, np.stack([g.ravel() for g in mesh], axis=1), m)
+        pts = np.stack([g.ravel() for g in mesh], axis=1)
+        idx = np.flatnonzero(m)
+        m[idx] = s.converges(pts[idx], escape=LIMIT_ESCAPE)  # in the box all the way (LIMIT_ESCAPE)
+        lim[n] = (sub_axes, pts, m)
     incoming: dict[str, list] = {n: [] for n in lim}
     for (t, src), cd in der.couplings.items():
         if t not in lim:

@@ -104,7 +104,16 @@ def _neural(spec, scope, subs, model_dir):
            "activation": S.name(es["activation"], scope, ACTIVATIONS) if "activation" in es else base["activation"]}
     alpha, psi = base["alpha"], base["psi"]
     if "zubov" in es:
-        zs = S.entries(es["zubov"].block, scope, {"alpha": "value", "psi": "value"}, "zubov")
+        zs = S.entries(es["zubov"].block, scope, {"alpha": "value", "psi": "value", "faces": "value"}, "zubov")
+        if "faces" in zs:   # the face term of the training's integrand (presets.py: face_barrier)
+            e = zs["faces"]
+            if isinstance(e.value, nodes.Name) and e.value.id in ("auto", "off"):
+                out_faces = {"auto": "auto", "off": "0"}[e.value.id]
+            else:   # a weight: the script reads it with float()
+                try:
+                    out_faces = repr(float(Fraction(S.number(e, scope, nonneg=True))))
+                except EvalError:
+                    out_faces = "auto"
         if "alpha" in zs:
             alpha = S.number(zs["alpha"], scope, positive=True)
         if "psi" in zs:
@@ -113,6 +122,8 @@ def _neural(spec, scope, subs, model_dir):
                 raise scope.error("E305", f"unsupported Zubov psi `{psi}`", zs["psi"].value.span,
                                   hint="psi = alpha * (1 + W) * norm2(x)  or  psi = alpha * norm2(x)")
     out["zubov"] = {"alpha": alpha, "psi": psi, "psi_kind": PSI_FORMS[psi]}
+    if "zubov" in es and "faces" in zs:
+        out["zubov"]["faces"] = out_faces
     training = dict(base["training"])
     if "training" in es:
         allowed = {k: "value" for k in (*TRAINING_INTS, *TRAINING_NUMBERS)}

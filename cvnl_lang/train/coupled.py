@@ -11,8 +11,8 @@ Everything comes from the model through the compiler: the couplings are printed 
 coupling-aware script per subsystem (the standalone template with its couplings written out), and the
 neighbours' boxes go in as a file the script reads (``--couplings``). Each round is a run of its own
 (OUT/rounds/<k>/: weights, coupling files, scripts, and a copy of that round's certificate and report),
-and each round's certificate stands on its own. The rounds stop when the certified area no longer grows
-by ``min_gain``; the final certificate in OUT is that of the best round: its own verification (kept in
+and each round's certificate stands on its own. The rounds stop when neither the certified area nor the
+area of the neural candidates' own reach step grows by ``min_gain``; the final certificate in OUT is that of the best round: its own verification (kept in
 memory as the round's ``run``), written once more with the plots and estimates the rounds skip, so it
 rests only on that round's decided obligations and is not verified a second time.
 """
@@ -47,6 +47,7 @@ class RoundResult:
     # the round's verification (``verify.run.job.VerifyRun``), kept while the round is the best so far:
     # the final outputs are written from it
     run: Any = field(default=None, repr=False, compare=False)
+    neural_area: float = 0.0   # the largest area of a neural reach step in that round's run
 
 
 def neighbour_boxes(certificate: dict, growth: Fraction = Fraction(1)) -> dict[str, dict[str, list[float]]]:
@@ -144,6 +145,15 @@ def _area(out: Path) -> tuple[float, dict[str, float], str]:
     return float(report.get("final_total_area") or 0.0), dict(report.get("final_area") or {}), cert["result"]
 
 
+def _neural_area(out: Path) -> float:
+    """The largest area a neural reach step certified in the run in ``out`` (0 where none did): the
+    rounds train the nets, so they go on while it grows even where another candidate's region is
+    still the larger one."""
+    rows = json.loads((out / "report.json").read_text()).get("rows") or []
+    return max((float(r.get("total_area") or 0.0) for r in rows
+                if str(r.get("step", "")).startswith("reach(neural)") and r.get("ok", True)), default=0.0)
+
+
 def _keep_round(out: Path, round_dir: Path) -> None:
     for name in ("certificate.json", "report.json", "report.md"):
         if (out / name).is_file():
@@ -175,7 +185,7 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
     area, areas, result = _area(out)
     first_report = json.loads((out / "report.json").read_text())
     history = [RoundResult(0, area, result, 0 if result == "certified" else 2, Path(weights), areas=areas,
-                           run=first_run)]
+                           run=first_run, neural_area=_neural_area(out))]
     say.line(round_line(history[0], history[0]))
     _keep_round(out, _mkdir(out / "rounds" / "0"))
     init_dir = _pt_weights(ir, Path(weights), out / "rounds" / "0" / "weights")
@@ -210,16 +220,30 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
         _keep_round(out, out / "rounds" / str(k))
         say.line(round_line(history[-1], _best(history)))
         _keep_best_run(history)
-        best = max(history[:-1], key=lambda r: (r.result == "certified", r.area))
-        if result != "certified" or area < best.area * (1 + float(options.get("min_gain", 0.01))):
+        history[-1].neural_area = _neural_area(out)
+        if not go_on(history, float(options.get("min_gain", 0.01))):
             if k < rounds:
                 say.line(f"rounds stop after round {k}: " + ("it is not certified" if result != "certified" else
-                         f"the area grew by less than {float(options.get('min_gain', 0.01)):.0%}"))
+                         f"neither the area nor the neural candidates' own area grew by "
+                         f"{float(options.get('min_gain', 0.01)):.0%}"))
             break
         init_dir = weights_dir
     best = _best(history)
     _write_summary(out, history, best)
     return history, best
+
+
+def go_on(history: list[RoundResult], min_gain: float) -> bool:
+    """After the last round of ``history``: another round only if it is certified and either the
+    certified area or the neural candidates' own reach area grew by ``min_gain`` over every round
+    before (the nets may still be gaining while another candidate's region is the larger one)."""
+    last, before = history[-1], history[:-1]
+    if last.result != "certified":
+        return False
+    best = max(before, key=lambda r: (r.result == "certified", r.area))
+    grew = last.area >= best.area * (1 + min_gain)
+    nets_grew = last.neural_area >= max(r.neural_area for r in before) * (1 + min_gain) and last.neural_area > 0
+    return grew or nets_grew
 
 
 def _keep_best_run(history: list[RoundResult]) -> None:

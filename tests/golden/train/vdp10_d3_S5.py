@@ -22,15 +22,17 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
        quadratic Lyapunov function x'Px with A'P + PA = -I is the integral of |x(t)|^2 along the
        linear flow, so V(x) = x'Px + o(|x|^2) and c1 = (1 - m) lambda_min(P), c2 = (1 + m) lambda_max(P),
   L_d  mean squared error against W_hat(x) = tanh(alpha * integral_0^inf |phi(t, x)|^2 dt) (1 when the
-       trajectory diverges), from a batched RK4 integration of f augmented with z' = |x|^2 up to T,
-       plus the linear tail x(T)'P x(T). The data are cached on disk by a hash of f and the settings.
+       trajectory diverges, or with SETTINGS["data_exit"] = "box" leaves the domain box: a certified sublevel
+       set lies in the box and is invariant, so only points whose trajectory stays in it can belong), from a
+       batched RK4 integration of f augmented with z' = |x|^2 up to T, plus the linear tail x(T)'P x(T).
+       The data are cached on disk by a hash of f and the settings.
   L_h  (where hinge_weight > 0) hinge_weight * relu(grad W . f + kappa Psi (1 - W))^2 with the residual: a
        one-sided push for the decrease the certificate needs near the region's boundary; the exact
        solution satisfies it for kappa < 1.
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash c7fd9f6a1b7f9858e9d4721a4e0a63ac6e6c8d5fae4f30a30c6d7eb9d020e791.
+Content hash ae82c801ce64ce819598a6c2b7caf53120f948656616bb5531846abaaf288fa7.
 """
 import argparse
 import hashlib
@@ -45,7 +47,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "c7fd9f6a1b7f9858e9d4721a4e0a63ac6e6c8d5fae4f30a30c6d7eb9d020e791"
+HASH = "ae82c801ce64ce819598a6c2b7caf53120f948656616bb5531846abaaf288fa7"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -63,9 +65,14 @@ SETTINGS = {'batch': 1024,
  'data': 3000,
  'data_batch': 0,
  'data_dt': '0.01',
+ 'data_exit': 'box',
  'data_horizon': '40',
  'divergence_factor': '100',
  'epochs': 15,
+ 'face_barrier': 'auto',
+ 'face_barrier_auto': '100',
+ 'face_barrier_share': '0.005',
+ 'face_layer': '0.1',
  'hinge_kappa': '0.8',
  'hinge_weight': '30',
  'holdout_collocation': 20000,
@@ -89,7 +96,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = 'd7cd110d5df146253b4098bba59cf23e327a7e825ca02ed3fad930d89bf8342f'
+INIT_HASH = '2e4c08ce5fa94ce22626ce09359f4b1940d7d11f62e9cdc1fb167d391087d9f0'
 
 
 def vector_field(x):
@@ -210,15 +217,42 @@ def linearisation():
     return a, p
 
 
+def face_cost(x):
+    """face_barrier * sum_k t_k^2, where t_k rises from 0 to 1 across the outer face_layer of the box's
+    half-width in state k (0 when face_barrier is 0)."""
+    beta = float(SETTINGS["face_barrier"])
+    if beta <= 0:
+        return torch.zeros(x.shape[0], dtype=x.dtype)
+    lo, hi = torch.tensor(LOWER, dtype=x.dtype), torch.tensor(UPPER, dtype=x.dtype)
+    u = ((x - (hi + lo) / 2) / ((hi - lo) / 2)).abs()
+    layer = float(SETTINGS["face_layer"])
+    t = torch.clamp((u - (1 - layer)) / layer, 0.0, 1.0)
+    return beta * (t * t).sum(dim=1)
+
+
+def running_cost(x):
+    """The integrand of Zubov's W: |x|^2 plus face_cost. The face term keeps W's sublevel sets off the
+    box faces: a certified set must lie inside the box, and with |x|^2 alone W is below 1 on a face
+    wherever the region of attraction reaches past it, so the box, not the decrease, sets the level.
+    W is still the solution of Zubov's equation with this Psi, zero at the origin (the face term is
+    zero near it)."""
+    return (x * x).sum(dim=1) + face_cost(x)
+
+
 def integrate(points, p):
-    """W_hat at points: batched RK4 of x' = f(x), z' = |x|^2 to T, then z += x(T)'P x(T)."""
+    """(W_hat, crossed) at points: batched RK4 of x' = f(x), z' = running_cost(x) to T, then
+    z += x(T)'P x(T), W_hat = tanh(alpha z); W_hat = 1 where the trajectory diverges (or, with
+    data_exit = "box", leaves the domain box). crossed: the trajectory leaves the box and still
+    settles at the origin (the region of attraction reaches past the box's faces)."""
     dt, steps = float(SETTINGS["data_dt"]), int(round(float(SETTINGS["data_horizon"]) / float(SETTINGS["data_dt"])))
     limit = float(SETTINGS["divergence_factor"]) * max(max(abs(v) for v in LOWER), max(abs(v) for v in UPPER))
+    lo, hi = torch.tensor(LOWER, dtype=torch.float64), torch.tensor(UPPER, dtype=torch.float64)
     x, z = points.clone(), torch.zeros(points.shape[0], dtype=torch.float64)
     alive = torch.ones(points.shape[0], dtype=torch.bool)
+    inside = torch.ones(points.shape[0], dtype=torch.bool)  # has not left the box so far
 
     def rhs(x):
-        return vector_field(x), (x * x).sum(dim=1)
+        return vector_field(x), running_cost(x)
 
     with torch.no_grad():
         for _ in range(steps):
@@ -233,14 +267,17 @@ def integrate(points, p):
             alive = ok
             x = torch.where(ok[:, None], x_new, x)
             z = torch.where(ok, z_new, z)
+            inside = inside & ((x >= lo) & (x <= hi)).all(dim=1)
             # Points that have settled near the origin are finished: the tail x'Px is exact to
             # fourth order there. Stop once every point has settled or diverged.
             if not bool((alive & (x.norm(dim=1) > 1e-4)).any()):
                 break
         pt = torch.tensor(p, dtype=torch.float64)
         z = z + torch.einsum("ni,ij,nj->n", x, pt, x)
+    settled = alive & (x.norm(dim=1) <= 1e-2 * float(torch.min(hi - lo)) / 2)
+    kept = alive & inside if SETTINGS["data_exit"] == "box" else alive
     w_hat = torch.tanh(ALPHA * z)
-    return torch.where(alive, w_hat, torch.ones_like(w_hat))
+    return torch.where(kept, w_hat, torch.ones_like(w_hat)), settled & ~inside
 
 
 def atomic_save(obj, path, writer):
@@ -259,18 +296,37 @@ def write_json(obj, path):
     atomic_save(obj, path, lambda o, p: open(p, "w", encoding="utf-8").write(json.dumps(o, indent=2, sort_keys=True) + "\n"))
 
 
-def data_set(kind, n, p, cache_dir):
-    """(points, W_hat) for n uniform points of the box, cached by the content hash."""
+def data_set(kind, n, p, cache_dir, crossed=False):
+    """(points, W_hat) for n uniform points of the box, cached by the content hash; with crossed=True
+    also the points whose trajectory settles only after leaving the box (see integrate)."""
     key = hashlib.sha256(repr((DYNAMICS_HASH, ALPHA, kind, n, SETTINGS["seed"], SETTINGS["data_horizon"], SETTINGS["data_dt"],
-                               SETTINGS["divergence_factor"])).encode()).hexdigest()[:16]
+                               SETTINGS["divergence_factor"], SETTINGS["data_exit"],
+                               SETTINGS["face_barrier"], SETTINGS["face_layer"])).encode()).hexdigest()[:16]
     path = os.path.join(cache_dir, f"{NAME}-{kind}-{key}.npz")
     if os.path.exists(path):
         with np.load(path) as f:
-            return torch.from_numpy(f["x"]), torch.from_numpy(f["w"])
-    x = uniform_box(n, generator("data", kind))
-    w = integrate(x, p)
-    atomic_save((x, w), path, lambda o, q: np.savez(open(q, "wb"), x=o[0].numpy(), w=o[1].numpy()))
-    return x, w
+            x, w, c = torch.from_numpy(f["x"]), torch.from_numpy(f["w"]), torch.from_numpy(f["crossed"])
+    else:
+        x = uniform_box(n, generator("data", kind))
+        w, c = integrate(x, p)
+        atomic_save((x, w, c), path,
+                    lambda o, q: np.savez(open(q, "wb"), x=o[0].numpy(), w=o[1].numpy(), crossed=o[2].numpy()))
+    return (x, w, c) if crossed else (x, w)
+
+
+def resolve_face_barrier(p, cache_dir):
+    """face_barrier = "auto": the face term's weight face_barrier_auto where the training data show
+    trajectories that leave the box and still settle at the origin (more than face_barrier_share of
+    them: the region of attraction reaches past the faces, so the box would cap W's level), else 0.
+    Returns the share seen (None when face_barrier was given as a number)."""
+    if str(SETTINGS["face_barrier"]) != "auto":
+        return None
+    SETTINGS["face_barrier"] = "0"
+    _, _, crossed = data_set("train", int(SETTINGS["data"]), p, cache_dir, crossed=True)
+    share = float(crossed.double().mean())
+    if share > float(SETTINGS["face_barrier_share"]):
+        SETTINGS["face_barrier"] = SETTINGS["face_barrier_auto"]
+    return share
 
 
 class Losses:
@@ -288,10 +344,12 @@ class Losses:
         else:
             w, lie = net.value_and_lie_derivative(x, vector_field(x))
         s = (x * x).sum(dim=1)
-        psi = ALPHA * s
+        psi = ALPHA * running_cost(x)
         if PSI == "alpha_one_plus_w":
             psi = psi * (1 + w)
-        r2 = (lie + psi * (1 - w)) ** 2
+        # Relative near the faces, where Psi is face_barrier times larger than inside.
+        scale = 1 + ALPHA * face_cost(x)
+        r2 = ((lie + psi * (1 - w)) / scale) ** 2
         hinge = float(SETTINGS["hinge_weight"])
         if weighted and hinge > 0:
             # The certificate needs grad W . f < 0 on the sublevel sets, most of all near the
@@ -300,7 +358,7 @@ class Losses:
             # grad W . f <= -kappa Psi (1 - W) for kappa < 1, so this one-sided term does not
             # bias the solution; it penalises a Lie derivative short of that margin.
             kappa = float(SETTINGS["hinge_kappa"])
-            r2 = r2 + hinge * torch.relu(lie + kappa * psi * (1 - w)) ** 2
+            r2 = r2 + hinge * (torch.relu(lie + kappa * psi * (1 - w)) / scale) ** 2
         rho = float(SETTINGS["residual_origin_weight"])
         if weighted and rho > 0:
             # Near the origin both sides of the PDE are O(|x|^2), so plain squared residuals there
@@ -584,6 +642,7 @@ def main(argv=None):
         os.makedirs(d, exist_ok=True)
 
     t0 = time.time()
+    face_share = resolve_face_barrier(linearisation()[1], cache_dir)  # before the identity and the workers
     p, losses, xd, wd = prepare(cache_dir)
     xh, wh = data_set("holdout", int(SETTINGS["holdout_data"]), p, cache_dir)
     report(args, event="data", seconds=time.time() - t0, diverged=int((wd >= 1).sum()), points=int(xd.shape[0]))
@@ -657,6 +716,7 @@ def main(argv=None):
                              "keys": list(state)},
             "zubov": {"alpha": ALPHA, "psi": PSI, "c1": losses.c1, "c2": losses.c2, "P": p.tolist()},
             "settings": SETTINGS, "overrides": overrides, "final_losses": final,
+            "face_barrier": {"weight": SETTINGS["face_barrier"], "crossed_share": face_share},
             "restarts": {"chosen": chosen, "estimates": scores},
             "init": {"file": os.path.basename(init_path), "sha256": init_digest} if init_path else None,
             "couplings": {"file": os.path.basename(couplings_path), "sha256": couplings_digest}

@@ -42,6 +42,16 @@ _COMMON: dict[str, Any] = {
     "data_horizon": "40",        # T of the forward integration; the tail beyond T uses x(T)' P x(T)
     "data_dt": "0.01",           # RK4 step
     "divergence_factor": "100",  # diverged when |x| > factor * (largest box half-width)
+    # "box": a trajectory that leaves the domain box counts as diverged (W_hat = 1), since a certified
+    # sublevel set is invariant and inside the box; "far": only |x| > divergence_factor * half-width.
+    "data_exit": "box",
+    # Zubov's integrand grows near the box faces (the script's running_cost): "auto" = face_barrier_auto
+    # where more than face_barrier_share of the training trajectories settle only after leaving the
+    # box, else 0; or a weight (0: off).
+    "face_barrier": "auto",
+    "face_barrier_auto": "100",
+    "face_barrier_share": "0.005",
+    "face_layer": "0.1",         # ... across this outer fraction of each half-width
     "boundary_fraction": "0.1",  # boundary points lie in the box scaled by this factor around 0
     "boundary_margin": "0.1",    # c1 = (1 - m) lambda_min(P), c2 = (1 + m) lambda_max(P)
     "holdout_data": 1000,        # held-out trajectories for the reported data MSE
@@ -72,6 +82,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 # data_batch 0 = the whole data set in every step.
 
 OVERRIDABLE = ("epochs", "collocation", "data")
+DATA_EXITS = ("box", "far")
 ACTIVATIONS = ("tanh",)
 PSI_FORMS = {"alpha * (1 + W) * norm2(x)": "alpha_one_plus_w", "alpha * norm2(x)": "alpha",
              "alpha_one_plus_w": "alpha_one_plus_w", "alpha": "alpha"}
@@ -126,6 +137,18 @@ def resolve(settings: dict[str, Any], span: Span | None = None, *, preset: str |
     if psi is None:
         raise _err("E314", f"Zubov psi {zubov.get('psi')!r} is not one of the paper's two forms", span,
                    hint="alpha * (1 + W) * norm2(x)  or  alpha * norm2(x)")
+    if eff["data_exit"] not in DATA_EXITS:
+        raise _err("E311", f"training setting data_exit must be one of {', '.join(DATA_EXITS)}, got "
+                   f"{eff['data_exit']!r}", span)
+    if zubov.get("faces") is not None:   # `zubov { faces = auto | off | WEIGHT }` applies to both presets
+        eff["face_barrier"] = str(zubov["faces"])
+    barrier = str(eff["face_barrier"])
+    try:
+        barrier_ok = barrier == "auto" or float(barrier) >= 0
+    except ValueError:
+        barrier_ok = False
+    if not barrier_ok:
+        raise _err("E311", f"training setting face_barrier must be \"auto\" or a weight >= 0, got {barrier!r}", span)
     for key in ("epochs", "collocation", "data", "batch"):
         if int(eff[key]) <= 0:
             raise _err("E311", f"training setting {key} must be positive, got {eff[key]}", span)
