@@ -75,10 +75,41 @@ def test_the_face_term_is_zero_inside_and_grows_to_the_faces(tmp_path):
     x = torch.tensor([[0.0, 0.0], [0.89, 0.44], [0.95, 0.0], [1.0, 0.0], [0.0, -0.5]], dtype=torch.float64)
     cost = s.running_cost(x) - (x * x).sum(dim=1)
     assert cost[0] == 0 and cost[1] == 0          # inside the outer tenth of both half-widths
-    assert float(cost[2]) == pytest.approx(100 * 0.5 ** 2)   # halfway across x's layer
-    assert float(cost[3]) == pytest.approx(100.0) and float(cost[4]) == pytest.approx(100.0)
+    # 100 t^2 |f_k| / (0.1 half-width_k): at (0.95, 0) t_x = 1/2 and |x'| = 0.095 (half-width 1);
+    # at (1, 0) t_x = 1, |x'| = 0.1; at (0, -0.5) t_y = 1, |y'| = 0.05 (half-width 0.5)
+    assert float(cost[2]) == pytest.approx(100 * 0.25 * 0.095 / 0.1)
+    assert float(cost[3]) == pytest.approx(100 * 0.1 / 0.1)
+    assert float(cost[4]) == pytest.approx(100 * 0.05 / 0.05)
     s.SETTINGS["face_barrier"] = "0"
     assert torch.equal(s.running_cost(x), (x * x).sum(dim=1))
+
+
+DECAY = """
+network decay {
+  subsystem D {
+    state x in [-1, 1]
+    state y in [-1, 1]
+    der x = -x
+    der y = -5 * y
+  }
+  lyapunov neural { hidden = [4, 4]  preset = fast }
+}
+"""
+
+
+def test_the_face_term_adds_a_third_of_its_weight_along_a_crossing_however_fast(tmp_path):
+    """Divided by the crossing time, the face term's integral along a trajectory that crosses the
+    layer is face_barrier / 3 (int_0^1 t^2 dt), for the slow x and the five times faster y alike."""
+    s = _script(tmp_path, DECAY, "decay")
+    s.SETTINGS.update(face_barrier="30", face_layer="0.1")
+    for start in ([1.0, 0.0], [0.0, 1.0]):
+        x, total, dt = torch.tensor([start], dtype=torch.float64), 0.0, 1e-4
+        for _ in range(20000):
+            k1 = s.vector_field(x)
+            x_next = x + dt * k1
+            total += dt * (float(s.face_cost(x)) + float(s.face_cost(x_next))) / 2
+            x = x_next
+        assert total == pytest.approx(30 / 3, rel=1e-2)
 
 
 def test_auto_turns_the_face_term_on_only_where_the_region_reaches_past_the_faces(tmp_path):

@@ -32,7 +32,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash ae82c801ce64ce819598a6c2b7caf53120f948656616bb5531846abaaf288fa7.
+Content hash be2c78a1c69337c3a5eec0af6b969bcbb16a93b76b406665da82eaa2b34ce171.
 """
 import argparse
 import hashlib
@@ -47,7 +47,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "ae82c801ce64ce819598a6c2b7caf53120f948656616bb5531846abaaf288fa7"
+HASH = "be2c78a1c69337c3a5eec0af6b969bcbb16a93b76b406665da82eaa2b34ce171"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -70,7 +70,7 @@ SETTINGS = {'batch': 1024,
  'divergence_factor': '100',
  'epochs': 15,
  'face_barrier': 'auto',
- 'face_barrier_auto': '100',
+ 'face_barrier_auto': '50',
  'face_barrier_share': '0.005',
  'face_layer': '0.1',
  'hinge_kappa': '0.8',
@@ -96,7 +96,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = '2e4c08ce5fa94ce22626ce09359f4b1940d7d11f62e9cdc1fb167d391087d9f0'
+INIT_HASH = 'd7d116f1ab69897d01ad381123210e44f3dfea72743cd62ba7b9a28557f9199c'
 
 
 def vector_field(x):
@@ -218,16 +218,20 @@ def linearisation():
 
 
 def face_cost(x):
-    """face_barrier * sum_k t_k^2, where t_k rises from 0 to 1 across the outer face_layer of the box's
-    half-width in state k (0 when face_barrier is 0)."""
+    """face_barrier * sum_k t_k^2 |f_k(x)| / (face_layer * half-width_k), where t_k rises from 0 to 1
+    across the outer face_layer of the box's half-width in state k (0 when face_barrier is 0). Divided
+    by the time the flow takes to cross the layer, the term adds about face_barrier / 3 to Zubov's
+    integral along any trajectory that crosses it, however fast: W comes close to 1 on every face."""
     beta = float(SETTINGS["face_barrier"])
     if beta <= 0:
         return torch.zeros(x.shape[0], dtype=x.dtype)
     lo, hi = torch.tensor(LOWER, dtype=x.dtype), torch.tensor(UPPER, dtype=x.dtype)
-    u = ((x - (hi + lo) / 2) / ((hi - lo) / 2)).abs()
+    half = (hi - lo) / 2
+    u = ((x - (hi + lo) / 2) / half).abs()
     layer = float(SETTINGS["face_layer"])
     t = torch.clamp((u - (1 - layer)) / layer, 0.0, 1.0)
-    return beta * (t * t).sum(dim=1)
+    speed = vector_field(x).abs() / (layer * half)
+    return beta * (t * t * speed).sum(dim=1)
 
 
 def running_cost(x):

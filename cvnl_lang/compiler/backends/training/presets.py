@@ -49,7 +49,7 @@ _COMMON: dict[str, Any] = {
     # where more than face_barrier_share of the training trajectories settle only after leaving the
     # box, else 0; or a weight (0: off).
     "face_barrier": "auto",
-    "face_barrier_auto": "100",
+    "face_barrier_auto": "50",
     "face_barrier_share": "0.005",
     "face_layer": "0.1",         # ... across this outer fraction of each half-width
     "boundary_fraction": "0.1",  # boundary points lie in the box scaled by this factor around 0
