@@ -29,7 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _cli(tree: Path, *args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(tree), CVNL_PROGRESS_INTERVAL="off")
-    return subprocess.run([sys.executable, "-m", "cvnl_lang.cli", *args], env=env, capture_output=True, text=True)
+    # cwd=tree: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH, so a
+    # run from the repository root would import its code, not the tree's
+    return subprocess.run([sys.executable, "-m", "cvnl_lang.cli", *args], env=env, capture_output=True, text=True,
+                          cwd=str(tree))
 
 
 def ring6_model(out: Path) -> Path:
@@ -77,6 +80,7 @@ def main() -> None:
     ap.add_argument("--baseline", type=Path, help="another checkout to run the same models with")
     ap.add_argument("--out", type=Path, default=Path("out/bench_neural_strength"))
     args = ap.parse_args()
+    args.out = args.out.resolve()   # the runs' working directory is the tree they run (see _cli)
     args.out.mkdir(parents=True, exist_ok=True)
     models = {"pendulum4": ROOT / "examples" / "pendulum" / "pendulum4.net", "ring6": ring6_model(args.out)}
     trees = {"new": ROOT} | ({"baseline": args.baseline.resolve()} if args.baseline else {})

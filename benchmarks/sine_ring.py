@@ -26,7 +26,10 @@ MODEL = ROOT / "examples" / "pendulum" / "ring3_sine.net"
 
 def _cli(tree: Path, *args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(tree), CVNL_PROGRESS_INTERVAL="off")
-    return subprocess.run([sys.executable, "-m", "cvnl_lang.cli", *args], env=env, capture_output=True, text=True)
+    # cwd=tree: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH, so a
+    # run from the repository root would import its code, not the tree's
+    return subprocess.run([sys.executable, "-m", "cvnl_lang.cli", *args], env=env, capture_output=True, text=True,
+                          cwd=str(tree))
 
 
 def verify(tree: Path, weights: Path, out: Path) -> dict:
@@ -49,7 +52,8 @@ def main() -> None:
     ap.add_argument("--baseline", type=Path, help="another checkout to run the same verification with")
     ap.add_argument("--out", type=Path, default=Path("out/bench_sine_ring"))
     args = ap.parse_args()
-    weights = args.weights
+    args.out = args.out.resolve()   # the runs' working directory is the tree they run (see _cli)
+    weights = args.weights.resolve() if args.weights else None
     if weights is None:
         t0 = time.perf_counter()
         done = _cli(ROOT, "train", str(MODEL), "-o", str(args.out / "trained"))
@@ -58,7 +62,7 @@ def main() -> None:
         weights = args.out / "trained" / "weights"
         print(f"training: {time.perf_counter() - t0:.1f} s")
     runs = {}
-    for name, tree in (("baseline", args.baseline), ("this tree", ROOT)):
+    for name, tree in (("baseline", args.baseline and args.baseline.resolve()), ("this tree", ROOT)):
         if tree is None:
             continue
         r = verify(tree, weights, args.out / f"verify_{name.replace(' ', '_')}_{int(time.time())}")

@@ -50,7 +50,7 @@ def _script(tmp_path, text, name):
     spec = importlib.util.spec_from_file_location(f"cvnl_train_{name}", job.script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    module.SETTINGS.update(data=300, data_horizon="60", data_dt="0.02")
+    module.SETTINGS.update(data=300, holdout_data=300, data_horizon="60", data_dt="0.02")
     return module
 
 
@@ -73,7 +73,7 @@ def test_the_face_term_is_zero_inside_and_grows_to_the_faces(tmp_path):
     s = _script(tmp_path, SPIRAL, "spiral")
     s.SETTINGS.update(face_barrier="100", face_layer="0.1")
     x = torch.tensor([[0.0, 0.0], [0.89, 0.44], [0.95, 0.0], [1.0, 0.0], [0.0, -0.5]], dtype=torch.float64)
-    cost = s.running_cost(x) - (x * x).sum(dim=1)
+    cost = s.running_cost(x, s.vector_field(x)) - (x * x).sum(dim=1)
     assert cost[0] == 0 and cost[1] == 0          # inside the outer tenth of both half-widths
     # 100 t^2 |f_k| / (0.1 half-width_k): at (0.95, 0) t_x = 1/2 and |x'| = 0.095 (half-width 1);
     # at (1, 0) t_x = 1, |x'| = 0.1; at (0, -0.5) t_y = 1, |y'| = 0.05 (half-width 0.5)
@@ -81,7 +81,7 @@ def test_the_face_term_is_zero_inside_and_grows_to_the_faces(tmp_path):
     assert float(cost[3]) == pytest.approx(100 * 0.1 / 0.1)
     assert float(cost[4]) == pytest.approx(100 * 0.05 / 0.05)
     s.SETTINGS["face_barrier"] = "0"
-    assert torch.equal(s.running_cost(x), (x * x).sum(dim=1))
+    assert torch.equal(s.running_cost(x, s.vector_field(x)), (x * x).sum(dim=1))
 
 
 DECAY = """
@@ -107,7 +107,7 @@ def test_the_face_term_adds_a_third_of_its_weight_along_a_crossing_however_fast(
         for _ in range(20000):
             k1 = s.vector_field(x)
             x_next = x + dt * k1
-            total += dt * (float(s.face_cost(x)) + float(s.face_cost(x_next))) / 2
+            total += dt * (float(s.face_cost(x, k1)) + float(s.face_cost(x_next, s.vector_field(x_next)))) / 2
             x = x_next
         assert total == pytest.approx(30 / 3, rel=1e-2)
 

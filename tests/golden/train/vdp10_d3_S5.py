@@ -32,7 +32,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash be2c78a1c69337c3a5eec0af6b969bcbb16a93b76b406665da82eaa2b34ce171.
+Content hash 85bd1f0dc6e3db6516c37dbcf7cc8e5ce607cbc05e116f84d94da993990ec7a6.
 """
 import argparse
 import hashlib
@@ -47,7 +47,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "be2c78a1c69337c3a5eec0af6b969bcbb16a93b76b406665da82eaa2b34ce171"
+HASH = "85bd1f0dc6e3db6516c37dbcf7cc8e5ce607cbc05e116f84d94da993990ec7a6"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -96,7 +96,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = 'd7d116f1ab69897d01ad381123210e44f3dfea72743cd62ba7b9a28557f9199c'
+INIT_HASH = '9f1b6659ab9f1721b915bf0510e2d02d302c999c92e35d9975be730ec54a11d4'
 
 
 def vector_field(x):
@@ -217,7 +217,7 @@ def linearisation():
     return a, p
 
 
-def face_cost(x):
+def face_cost(x, fx):
     """face_barrier * sum_k t_k^2 |f_k(x)| / (face_layer * half-width_k), where t_k rises from 0 to 1
     across the outer face_layer of the box's half-width in state k (0 when face_barrier is 0). Divided
     by the time the flow takes to cross the layer, the term adds about face_barrier / 3 to Zubov's
@@ -230,17 +230,17 @@ def face_cost(x):
     u = ((x - (hi + lo) / 2) / half).abs()
     layer = float(SETTINGS["face_layer"])
     t = torch.clamp((u - (1 - layer)) / layer, 0.0, 1.0)
-    speed = vector_field(x).abs() / (layer * half)
+    speed = fx.abs() / (layer * half)
     return beta * (t * t * speed).sum(dim=1)
 
 
-def running_cost(x):
+def running_cost(x, fx):
     """The integrand of Zubov's W: |x|^2 plus face_cost. The face term keeps W's sublevel sets off the
     box faces: a certified set must lie inside the box, and with |x|^2 alone W is below 1 on a face
     wherever the region of attraction reaches past it, so the box, not the decrease, sets the level.
     W is still the solution of Zubov's equation with this Psi, zero at the origin (the face term is
     zero near it)."""
-    return (x * x).sum(dim=1) + face_cost(x)
+    return (x * x).sum(dim=1) + face_cost(x, fx)
 
 
 def integrate(points, p):
@@ -256,7 +256,8 @@ def integrate(points, p):
     inside = torch.ones(points.shape[0], dtype=torch.bool)  # has not left the box so far
 
     def rhs(x):
-        return vector_field(x), running_cost(x)
+        fx = vector_field(x)
+        return fx, running_cost(x, fx)
 
     with torch.no_grad():
         for _ in range(steps):
@@ -319,14 +320,15 @@ def data_set(kind, n, p, cache_dir, crossed=False):
 
 
 def resolve_face_barrier(p, cache_dir):
-    """face_barrier = "auto": the face term's weight face_barrier_auto where the training data show
+    """face_barrier = "auto": the face term's weight face_barrier_auto where the held-out data show
     trajectories that leave the box and still settle at the origin (more than face_barrier_share of
     them: the region of attraction reaches past the faces, so the box would cap W's level), else 0.
     Returns the share seen (None when face_barrier was given as a number)."""
     if str(SETTINGS["face_barrier"]) != "auto":
         return None
     SETTINGS["face_barrier"] = "0"
-    _, _, crossed = data_set("train", int(SETTINGS["data"]), p, cache_dir, crossed=True)
+    # the held-out trajectories decide (computed anyway where the face term stays off)
+    _, _, crossed = data_set("holdout", int(SETTINGS["holdout_data"]), p, cache_dir, crossed=True)
     share = float(crossed.double().mean())
     if share > float(SETTINGS["face_barrier_share"]):
         SETTINGS["face_barrier"] = SETTINGS["face_barrier_auto"]
@@ -342,17 +344,19 @@ class Losses:
         self.w_r, self.w_b, self.w_d = float(w["residual"]), float(w["boundary"]), float(w["data"])
 
     def residual(self, net, x, weighted=False):
+        fx = vector_field(x)
         if COUPLING_SAMPLES:
             w, grad = net.value_and_gradient(x)
-            lie = (grad * vector_field(x)).sum(dim=1) + coupling_sup(x, grad)
+            lie = (grad * fx).sum(dim=1) + coupling_sup(x, grad)
         else:
-            w, lie = net.value_and_lie_derivative(x, vector_field(x))
+            w, lie = net.value_and_lie_derivative(x, fx)
         s = (x * x).sum(dim=1)
-        psi = ALPHA * running_cost(x)
+        face = face_cost(x, fx)
+        psi = ALPHA * ((x * x).sum(dim=1) + face)
         if PSI == "alpha_one_plus_w":
             psi = psi * (1 + w)
         # Relative near the faces, where Psi is face_barrier times larger than inside.
-        scale = 1 + ALPHA * face_cost(x)
+        scale = 1 + ALPHA * face
         r2 = ((lie + psi * (1 - w)) / scale) ** 2
         hinge = float(SETTINGS["hinge_weight"])
         if weighted and hinge > 0:
