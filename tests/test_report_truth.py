@@ -212,3 +212,20 @@ def test_estimates_can_be_skipped(tmp_path):
                  "--no-estimates"]) == 0
     te = json.loads((out / "report.json").read_text())["truth_estimates"]
     assert te["estimate"] is True and "skipped" in te["error"] and te["subsystems"] == {}
+
+
+def test_a_network_form_slice_gets_no_ratio_to_the_product_limit():
+    """A network certificate's slice is not a factor of a product set, so the report gives no
+    certified / limit ratio for it (duffing_ring printed 1481.7% beside its in-box product limit)."""
+    from cvnl_lang.report.tables import _truth_table
+    row = {"dimension": 2, "certified": 14.99, "isolated": {"value": 24.0, "grid": "121 x 121"},
+           "limit": {"value": 0.29, "grid": "61 x 61"}, "certified_over_isolated": 0.625,
+           "certified_over_limit": 51.7, "notes": []}
+    te = {"subsystems": {"D1": row}, "wall_s": 1.0, "method": "m", "limit_method": "l",
+          "total": {"certified": 14.99, "isolated": 24.0, "limit": 0.29, "certified_over_isolated": 0.625,
+                    "certified_over_limit": 51.7}}
+    product = "\n".join(_truth_table({"truth_estimates": te, "total_label": "total area"}, ["D1"]))
+    network = "\n".join(_truth_table({"truth_estimates": te, "total_label": "total area", "network_form": {"level": "3.3"}},
+                                     ["D1"]))
+    assert "5170.0%" in product and "5170.0%" not in network
+    assert "| 0.29 | – |" in network and "no ratio is given" in network

@@ -367,6 +367,8 @@ def _truth_table(rep: dict, names: list[str]) -> list[str]:
     out += [f"| subsystem | measure | {certified} | true isolated ROA (**estimate**) | certified / true | "
             "compositional limit (**estimate**) | certified / limit |", "|---|---|---|---|---|---|---|"]
     notes, grids = [], set()
+    # a network-form slice is not a factor of a product certificate: its ratio to the product limit says nothing
+    over_limit = (lambda v: "–") if rep.get("network_form") else (lambda v: _num(v, ".1%"))
     for n in names:
         r = te["subsystems"].get(n)
         if r is None:
@@ -376,18 +378,19 @@ def _truth_table(rep: dict, names: list[str]) -> list[str]:
             grids.add(f"{r['dimension']}-D: isolated {iso['grid']}" + (f", limit {lim['grid']}" if lim else ""))
         out.append(f"| {n} | {measure_name(r['dimension'])} | {r['certified']:.2f} | "
                    f"{_num(iso and iso['value'])} | {_num(r['certified_over_isolated'], '.1%')} | "
-                   f"{_num(lim and lim['value'])} | {_num(r['certified_over_limit'], '.1%')} |")
+                   f"{_num(lim and lim['value'])} | {over_limit(r['certified_over_limit'])} |")
         notes += [f"{n}: {m}" for m in r.get("notes", [])]
     t = te["total"]
     out.append(f"| **{rep['total_label']}** | | {t['certified']:.2f} | {_num(t['isolated'])} | "
                f"{_num(t['certified_over_isolated'], '.1%')} | {_num(t['limit'])} | "
-               f"{_num(t['certified_over_limit'], '.1%')} |")
+               f"{over_limit(t['certified_over_limit'])} |")
     out += ["", f"Estimates, not part of the certificate (grid nodes: {'; '.join(sorted(grids)) or '–'}; "
             f"{te['wall_s']:.1f} s). True isolated ROA: {te['method']}. Compositional limit (the largest "
             f"product set a certificate of this kind could reach, approximately): {te['limit_method']}. "
             "A total is given only when every subsystem has an estimate."
             + (" Network form: \"certified\" is each subsystem's slice of R through the origin of the others; "
-               "the compositional limit is that of product certificates, which the network form is not bound by."
+               "the compositional limit is that of product certificates, which the network form is not bound by "
+               "(so no ratio is given)."
                if rep.get("network_form") else "")]
     if notes:
         out += [""] + [f"- {m}" for m in notes]
