@@ -21,10 +21,12 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
        (the origin included and weighted up, so W(0) = 0). c1, c2 come from the linearisation A = Df(0): the
        quadratic Lyapunov function x'Px with A'P + PA = -I is the integral of |x(t)|^2 along the
        linear flow, so V(x) = x'Px + o(|x|^2) and c1 = (1 - m) lambda_min(P), c2 = (1 + m) lambda_max(P),
-  L_d  mean squared error against W_hat(x) = tanh(alpha * integral_0^inf |phi(t, x)|^2 dt) (1 when the
+  L_d  mean squared error against W_hat(x) = tanh(alpha * integral_0^inf q(phi(t, x)) dt) (1 when the
        trajectory diverges, or with SETTINGS["data_exit"] = "box" leaves the domain box: a certified sublevel
        set lies in the box and is invariant, so only points whose trajectory stays in it can belong), from a
-       batched RK4 integration of f augmented with z' = |x|^2 up to T, plus the linear tail x(T)'P x(T).
+       batched RK4 integration of f augmented with z' = q(x) up to T, plus the linear tail x(T)'P x(T).
+       q(x) = |x|^2 plus, where the region of attraction reaches past the box's faces, a face term that
+       keeps W's sublevel sets off them (running_cost; Psi above is alpha q (1 + W) or alpha q then).
        The data are cached on disk by a hash of f and the settings.
   L_h  (where hinge_weight > 0) hinge_weight * relu(grad W . f + kappa Psi (1 - W))^2 with the residual: a
        one-sided push for the decrease the certificate needs near the region's boundary; the exact
@@ -32,7 +34,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash 85bd1f0dc6e3db6516c37dbcf7cc8e5ce607cbc05e116f84d94da993990ec7a6.
+Content hash 4047d42cd49d2cd3fbaef00c75b0666129bfe9988da54a1e207c6aaccc448ad4.
 """
 import argparse
 import hashlib
@@ -47,7 +49,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "85bd1f0dc6e3db6516c37dbcf7cc8e5ce607cbc05e116f84d94da993990ec7a6"
+HASH = "4047d42cd49d2cd3fbaef00c75b0666129bfe9988da54a1e207c6aaccc448ad4"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -96,7 +98,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = '9f1b6659ab9f1721b915bf0510e2d02d302c999c92e35d9975be730ec54a11d4'
+INIT_HASH = 'c292410a5a0f0f75083a1eaae32b0fa6cf6e04c09523add861a3e446a62e6ed6'
 
 
 def vector_field(x):
@@ -352,7 +354,7 @@ class Losses:
             w, lie = net.value_and_lie_derivative(x, fx)
         s = (x * x).sum(dim=1)
         face = face_cost(x, fx)
-        psi = ALPHA * ((x * x).sum(dim=1) + face)
+        psi = ALPHA * (s + face)
         if PSI == "alpha_one_plus_w":
             psi = psi * (1 + w)
         # Relative near the faces, where Psi is face_barrier times larger than inside.
