@@ -19,12 +19,14 @@ from train_helpers import TINY, toy2_neural
 
 
 def _certificate(boxes, domains):
-    return {"steps": [{"name": "reach(neural)", "ok": True, "chosen": True, "source_boxes": [{}, boxes]}],
+    # the chain's first iteration bounds the certified sets; a later one the smaller sets inside them
+    inner = {n: {v: ["0", "0"] for v in bx} for n, bx in boxes.items()}
+    return {"steps": [{"name": "reach(neural)", "ok": True, "chosen": True, "source_boxes": [boxes, inner]}],
             "model": {"subsystems": [{"name": n, "states": [{"name": s, "lo": lo, "hi": hi} for s, (lo, hi) in d.items()]}
                                      for n, d in domains.items()]}}
 
 
-def test_neighbour_boxes_take_the_last_iteration_grow_and_clip():
+def test_neighbour_boxes_take_the_certified_sets_grow_and_clip():
     domains = {"A": {"x": ("-2", "2"), "y": ("-2", "2")}, "B": {"z": ("-1", "1")}}
     boxes = {"A": {"A.x": ["-3/2", "1"], "A.y": ["-1/4", "1/2"]}, "B": {"B.z": ["-9/10", "1/2"]}}
     cert = _certificate(boxes, domains)

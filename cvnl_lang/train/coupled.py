@@ -52,13 +52,15 @@ class RoundResult:
 
 def neighbour_boxes(certificate: dict, growth: Fraction = Fraction(1)) -> dict[str, dict[str, list[float]]]:
     """{subsystem: {"lower": [...], "upper": [...]}}: the bounding box of each subsystem's certified set
-    as the final step's chain bounded it (its last iteration), scaled about the origin by ``growth``
-    (an ambition for the next round) and clipped to the domain box."""
+    as the final step's chain bounded it (its first iteration, at the certified levels: the later ones
+    bound the shrinking sets inside, and nets trained against those lost robustness: vdp10_d3's third
+    round fell from 112.47 to 87.52), scaled about the origin by ``growth`` (an ambition for the next
+    round) and clipped to the domain box."""
     final = [s for s in certificate.get("steps", []) if s.get("ok") and s.get("source_boxes")]
     if not final:
         return {}
     chosen = [s for s in final if s.get("chosen")] or final
-    boxes = chosen[-1]["source_boxes"][-1]
+    boxes = chosen[-1]["source_boxes"][0]
     domains = {s["name"]: {st["name"]: (Fraction(st["lo"]), Fraction(st["hi"])) for st in s["states"]}
                for s in certificate["model"]["subsystems"]}
     out = {}
