@@ -15,32 +15,22 @@ from cvnl_lang.compiler.backends.training.presets import resolve
 from cvnl_lang.compiler.load import load_ir
 from cvnl_lang.diagnostics import ModelError
 
+def _model(name: str, states: str, ders: str) -> str:
+    """A one-subsystem network with a small fast-preset neural candidate."""
+    return (f"network {name} {{\n  subsystem S {{\n{states}{ders}  }}\n"
+            "  lyapunov neural { hidden = [4, 4]  preset = fast }\n}\n")
+
+
 # A damped rotation: x' = -0.1 x - y, y' = x - 0.1 y. Every trajectory spirals into the origin at
 # radius r exp(-0.1 t), so from (0.9, 0) it reaches |y| ~ 0.8 > 0.5 within a quarter turn: it leaves
 # the box [-1, 1] x [-0.5, 0.5] and still settles. From (0.2, 0) it stays within radius 0.2.
-SPIRAL = """
-network spiral {
-  subsystem S {
-    state x in [-1, 1]
-    state y in [-0.5, 0.5]
-    der x = -0.1 * x - y
-    der y = x - 0.1 * y
-  }
-  lyapunov neural { hidden = [4, 4]  preset = fast }
-}
-"""
-
-VDP = """
-network vdp {
-  subsystem V {
-    state x1 in [-2.5, 2.5]
-    state x2 in [-5.5, 5.5]
-    der x1 = -x2
-    der x2 = x1 - 1.25 * (1 - x1^2) * x2
-  }
-  lyapunov neural { hidden = [4, 4]  preset = fast }
-}
-"""
+SPIRAL = _model("spiral", "    state x in [-1, 1]\n    state y in [-0.5, 0.5]\n",
+                "    der x = -0.1 * x - y\n    der y = x - 0.1 * y\n")
+# reversed Van der Pol (mu = 1.25) on the paper's box, which holds its region of attraction
+VDP = _model("vdp", "    state x1 in [-2.5, 2.5]\n    state x2 in [-5.5, 5.5]\n",
+             "    der x1 = -x2\n    der x2 = x1 - 1.25 * (1 - x1^2) * x2\n")
+# a slow and a five times faster decay
+DECAY = _model("decay", "    state x in [-1, 1]\n    state y in [-1, 1]\n", "    der x = -x\n    der y = -5 * y\n")
 
 
 def _script(tmp_path, text, name):
@@ -82,19 +72,6 @@ def test_the_face_term_is_zero_inside_and_grows_to_the_faces(tmp_path):
     assert float(cost[4]) == pytest.approx(100 * 0.05 / 0.05)
     s.SETTINGS["face_barrier"] = "0"
     assert torch.equal(s.running_cost(x, s.vector_field(x)), (x * x).sum(dim=1))
-
-
-DECAY = """
-network decay {
-  subsystem D {
-    state x in [-1, 1]
-    state y in [-1, 1]
-    der x = -x
-    der y = -5 * y
-  }
-  lyapunov neural { hidden = [4, 4]  preset = fast }
-}
-"""
 
 
 def test_the_face_term_adds_a_third_of_its_weight_along_a_crossing_however_fast(tmp_path):
@@ -152,3 +129,15 @@ def test_a_negative_face_weight_is_a_diagnostic(tmp_path):
     with pytest.raises(ModelError) as e:
         load_ir(model)
     assert e.value.diagnostics[0].code == "E305" and "faces" in e.value.diagnostics[0].message
+
+
+def test_a_three_state_subsystem_gets_the_face_term_too(tmp_path):
+    """Nothing is two-dimensional: the spiral with a third, decaying state z' = -2 z."""
+    spiral3 = _model("spiral3", "    state x in [-1, 1]\n    state y in [-0.5, 0.5]\n    state z in [-1, 1]\n",
+                     "    der x = -0.1 * x - y\n    der y = x - 0.1 * y\n    der z = -2 * z\n")
+    s = _script(tmp_path, spiral3, "spiral3")
+    (tmp_path / "cache").mkdir()
+    assert s.resolve_face_barrier(s.linearisation()[1], str(tmp_path / "cache")) > 0.1
+    x = torch.tensor([[0.0, 0.0, 0.95], [0.0, 0.0, 0.5]], dtype=torch.float64)
+    cost = s.face_cost(x, s.vector_field(x))
+    assert float(cost[0]) == pytest.approx(50 * 0.25 * 1.9 / 0.1) and float(cost[1]) == 0

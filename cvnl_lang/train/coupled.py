@@ -141,19 +141,16 @@ def _pt_weights(ir, weights_dir: Path, into: Path) -> Path:
     return into
 
 
-def _area(out: Path) -> tuple[float, dict[str, float], str]:
+def _area(out: Path) -> tuple[float, dict[str, float], str, float]:
+    """(certified area, per subsystem, result, neural area) of the run in ``out``. The neural area is the
+    largest a neural reach step certified (0 where none did): the rounds train the nets, so they go on
+    while it grows even where another candidate's region is still the larger one."""
     report = json.loads((out / "report.json").read_text())
     cert = json.loads((out / "certificate.json").read_text())
-    return float(report.get("final_total_area") or 0.0), dict(report.get("final_area") or {}), cert["result"]
-
-
-def _neural_area(out: Path) -> float:
-    """The largest area a neural reach step certified in the run in ``out`` (0 where none did): the
-    rounds train the nets, so they go on while it grows even where another candidate's region is
-    still the larger one."""
-    rows = json.loads((out / "report.json").read_text()).get("rows") or []
-    return max((float(r.get("total_area") or 0.0) for r in rows
-                if str(r.get("step", "")).startswith("reach(neural)") and r.get("ok", True)), default=0.0)
+    neural = max((float(r.get("total_area") or 0.0) for r in report.get("rows") or []
+                  if str(r.get("step", "")).startswith("reach(neural)") and r.get("ok", True)), default=0.0)
+    return (float(report.get("final_total_area") or 0.0), dict(report.get("final_area") or {}), cert["result"],
+            neural)
 
 
 def _keep_round(out: Path, round_dir: Path) -> None:
@@ -184,10 +181,10 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
     say = reporting.current() if progress else reporting.SilentReporter()
     options = dict(ROUND_SETTINGS, **(options or {}))
     out = Path(out)
-    area, areas, result = _area(out)
+    area, areas, result, neural = _area(out)
     first_report = json.loads((out / "report.json").read_text())
     history = [RoundResult(0, area, result, 0 if result == "certified" else 2, Path(weights), areas=areas,
-                           run=first_run, neural_area=_neural_area(out))]
+                           run=first_run, neural_area=neural)]
     say.line(round_line(history[0], history[0]))
     _keep_round(out, _mkdir(out / "rounds" / "0"))
     init_dir = _pt_weights(ir, Path(weights), out / "rounds" / "0" / "weights")
@@ -217,12 +214,12 @@ def run_rounds(ir, out: Path, *, rounds: int, weights: Path, jobs: int, verify,
         say.enter(f"round {k}: verification")
         verified = verify(weights_dir)
         rc, run = (verified, None) if isinstance(verified, int) else (verified.exit_code, verified)
-        area, areas, result = _area(out)
-        history.append(RoundResult(k, area, result, rc, weights_dir, train_s, time.perf_counter() - t1, areas, run))
+        area, areas, result, neural = _area(out)
+        history.append(RoundResult(k, area, result, rc, weights_dir, train_s, time.perf_counter() - t1, areas, run,
+                                   neural))
         _keep_round(out, out / "rounds" / str(k))
         say.line(round_line(history[-1], _best(history)))
         _keep_best_run(history)
-        history[-1].neural_area = _neural_area(out)
         if not go_on(history, float(options.get("min_gain", 0.01))):
             if k < rounds:
                 say.line(f"rounds stop after round {k}: " + ("it is not certified" if result != "certified" else

@@ -34,7 +34,7 @@ whose solution is 0 at the origin, below 1 on the region of attraction and 1 out
 The Lie derivative grad W . f is computed in forward mode through the network (exact, no double
 backward), so one training step costs about two forward passes.
 
-Content hash 4047d42cd49d2cd3fbaef00c75b0666129bfe9988da54a1e207c6aaccc448ad4.
+Content hash e0b7d747d5e4c55984c170dda44917ff7ccb9a06b922547e175f81ec1df0a989.
 """
 import argparse
 import hashlib
@@ -49,7 +49,7 @@ import time
 import numpy as np
 import torch
 
-HASH = "4047d42cd49d2cd3fbaef00c75b0666129bfe9988da54a1e207c6aaccc448ad4"
+HASH = "e0b7d747d5e4c55984c170dda44917ff7ccb9a06b922547e175f81ec1df0a989"
 DYNAMICS_HASH = "0b789f55e8d8df22b881b816d97dce994a326a6bed169613c66d3c9571cffa5f"  # f and the box only: keys the trajectory data cache
 NAME = "S5"
 SUBSYSTEMS = ['S5', 'S6']
@@ -98,7 +98,7 @@ SETTINGS = {'batch': 1024,
 # Warm start (an instance of a template after its family's first): the net of this subsystem's
 # neighbour, read from WEIGHTS_DIR/<INIT_FROM>.pt unless --init names another file.
 INIT_FROM = 'S7'
-INIT_HASH = 'c292410a5a0f0f75083a1eaae32b0fa6cf6e04c09523add861a3e446a62e6ed6'
+INIT_HASH = '17c6693fc6d1aecda1a1bea13fbf2c62e533512111267277008b766b03c6bbed'
 
 
 def vector_field(x):
@@ -219,6 +219,9 @@ def linearisation():
     return a, p
 
 
+_BOX_CENTRE_HALF = {}
+
+
 def face_cost(x, fx):
     """face_barrier * sum_k t_k^2 |f_k(x)| / (face_layer * half-width_k), where t_k rises from 0 to 1
     across the outer face_layer of the box's half-width in state k (0 when face_barrier is 0). Divided
@@ -227,9 +230,11 @@ def face_cost(x, fx):
     beta = float(SETTINGS["face_barrier"])
     if beta <= 0:
         return torch.zeros(x.shape[0], dtype=x.dtype)
-    lo, hi = torch.tensor(LOWER, dtype=x.dtype), torch.tensor(UPPER, dtype=x.dtype)
-    half = (hi - lo) / 2
-    u = ((x - (hi + lo) / 2) / half).abs()
+    if x.dtype not in _BOX_CENTRE_HALF:   # called on every batch: the box's tensors once per dtype
+        lo, hi = torch.tensor(LOWER, dtype=x.dtype), torch.tensor(UPPER, dtype=x.dtype)
+        _BOX_CENTRE_HALF[x.dtype] = ((hi + lo) / 2, (hi - lo) / 2)
+    centre, half = _BOX_CENTRE_HALF[x.dtype]
+    u = ((x - centre) / half).abs()
     layer = float(SETTINGS["face_layer"])
     t = torch.clamp((u - (1 - layer)) / layer, 0.0, 1.0)
     speed = fx.abs() / (layer * half)
